@@ -87,7 +87,11 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     parser.add_argument("--cache-workers", type=int, default=1, help="processes that build the feature cache")
     parser.add_argument("--sample-stride", type=int, default=SamplingConfig().stride,
                         help="steps between cached samples of a scenario (10 = one per second)")
-    parser.add_argument("--resume", default=None, help="a training checkpoint, or 'last' for <out>/checkpoints/last.ckpt")
+    start = parser.add_mutually_exclusive_group()
+    start.add_argument("--resume", default=None, help="a training checkpoint, or 'last' for <out>/checkpoints/last.ckpt")
+    start.add_argument("--init-weights", type=Path, default=None,
+                        help="start a new run (fresh optimiser and schedule) from this checkpoint's weights and "
+                             "configs, e.g. the shipped one, to train it further on other data or longer")
     parser.add_argument("--cartesian", action="store_true", help="the Cartesian ablation (inputs/outputs in x, y)")
     parser.add_argument("--model-option", action="append", default=[], metavar="KEY=VALUE",
                         help="set any PolarisConfig field, e.g. refinement_stages=0 or attention=vanilla")
@@ -127,7 +131,7 @@ def _train(args: argparse.Namespace) -> int:
         epochs=args.epochs, warmup_epochs=args.warmup_epochs, batch_size=args.batch_size, lr=args.lr,
         weight_decay=args.weight_decay, val_fraction=args.val_fraction, seed=args.seed, max_time_s=args.max_time,
         max_steps=args.max_steps, threads=args.threads, loader_workers=args.workers, cache_workers=args.cache_workers,
-        resume=args.resume, progress=not args.no_progress, export_half=args.export_half,
+        resume=args.resume, init_weights=args.init_weights, progress=not args.no_progress, export_half=args.export_half,
     )
     result = train(config)
     summary = {

@@ -21,7 +21,7 @@ import pytorch_lightning as pl
 import torch
 from torch.utils.data import DataLoader, Subset
 
-from polaris_planner.checkpoints import DEFAULT_TRAINING_DATA_NOTE, export_checkpoint
+from polaris_planner.checkpoints import DEFAULT_TRAINING_DATA_NOTE, PolarisCheckpoint, export_checkpoint, load_checkpoint
 from polaris_planner.contract import collate
 from polaris_planner.evaluation.frames import scenario_files, split_by_scenario
 from polaris_planner.features.cache import CachedSampleDataset, SamplingConfig, build_cache
@@ -64,6 +64,7 @@ class TrainRunConfig:
     loader_workers: int = 0
     cache_workers: int = 1
     resume: Optional[Path] = None
+    init_weights: Optional[Path] = None  # start from these weights (and their configs), fresh schedule
     progress: bool = True
     export_half: bool = False
 
@@ -75,6 +76,9 @@ class TrainRunConfig:
             raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
         if self.max_time_s is not None and self.max_time_s <= 0:
             raise ValueError(f"max_time_s must be > 0, got {self.max_time_s}")
+        if self.resume is not None and self.init_weights is not None:
+            raise ValueError("resume continues a run (weights, optimiser, schedule); init_weights starts a new "
+                             "one from a checkpoint's weights: give one of them")
 
     @property
     def feature_cache(self) -> Path:
@@ -148,15 +152,24 @@ def train(config: TrainRunConfig) -> TrainResult:
     pl.seed_everything(config.seed, workers=True, verbose=False)
     config.resume = resolve_resume(config.resume, config.out_dir)
     module: Optional[PolarisLightningModule] = None
+    initial: Optional[PolarisCheckpoint] = None
     features = config.features
     if config.resume is not None:
         logger.info("resuming from %s: network, feature and schedule configs come from the checkpoint", config.resume)
         module = PolarisLightningModule.from_training_checkpoint(str(config.resume))
         features = module.feature_config
+    elif config.init_weights is not None:
+        initial = load_checkpoint(config.init_weights)
+        logger.info("starting from the weights of %s: network and feature configs come from it", config.init_weights)
+        config.model, config.features = initial.model_config, initial.feature_config
+        features = config.features
     train_set, val_set = prepare_data(config, features)
     steps_per_epoch = math.ceil(len(train_set) / config.batch_size)
     if module is None:
         module = new_module(config, steps_per_epoch)
+        if initial is not None:
+            module.model.load_state_dict(initial.state_dict, strict=True)
+            module.metadata["initialised_from"] = str(initial.path)
     elif module.optim_config.total_steps != config.epochs * steps_per_epoch:
         logger.warning("the resumed schedule spans %d steps, --epochs %d gives %d: the learning rate follows the "
                        "checkpoint's schedule", module.optim_config.total_steps, config.epochs,

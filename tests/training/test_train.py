@@ -89,3 +89,27 @@ def test_options_map_onto_the_configs():
         apply_overrides(PolarisConfig.nuplan(), ["hidden_dim=wide"])
     with pytest.raises(ValueError, match="coordinates must be one of"):
         apply_overrides(PolarisConfig.nuplan(), ["coordinates=spherical"])
+
+
+def test_init_weights_starts_a_new_run_from_a_checkpoint(tmp_path, capsys):
+    data = tmp_path / "data"
+    write_scenarios(data, 2)
+    common = ["train", "--data", str(data), "--batch-size", "16", "--val-fraction", "0.5", "--no-progress", "--json",
+              "--warmup-epochs", "0", "--epochs", "1", "--max-steps", "1", "--cache", str(tmp_path / "cache")]
+    options = [arg for option in TINY_OPTIONS for arg in ("--model-option", option)]
+    first = _train(common + ["--out", str(tmp_path / "first")] + options, capsys)
+    # lr 1e-30: AdamW's one step moves no weight measurably, so the new run exports the initial weights;
+    # no model options given: the network config must still come from the checkpoint.
+    second = _train(common + ["--out", str(tmp_path / "second"), "--lr", "1e-30", "--init-weights", first["exported"]], capsys)
+    initial, continued = load_checkpoint(first["exported"]), load_checkpoint(second["exported"])
+    assert continued.model_config == tiny_model_config()
+    assert continued.metadata["initialised_from"] == first["exported"]
+    assert continued.state_dict.keys() == initial.state_dict.keys()
+    assert all(torch.allclose(continued.state_dict[k], initial.state_dict[k], rtol=0, atol=1e-20) for k in initial.state_dict)
+    assert torch.load(second["last_checkpoint"], weights_only=True)["global_step"] == 1  # a fresh schedule
+
+
+def test_resume_and_init_weights_exclude_each_other(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        _parse(["train", "--data", "d", "--resume", "last", "--init-weights", "w.pt"])
+    assert "not allowed with argument" in capsys.readouterr().err
