@@ -60,3 +60,12 @@ def test_checkout_config_is_found_without_an_install():
 @pytest.mark.parametrize("value,expected", [("[a,b]", ["a", "b"]), ("'[a, b]'", ["a", "b"]), ("a", ["a"])])
 def test_search_path_values_parse(value, expected):
     assert launcher._parse_search_path(value) == expected
+
+
+def test_script_path_keeps_the_console_script_so_ddp_can_rerun_it(monkeypatch, tmp_path):
+    script = tmp_path / "nuplan_run_training"
+    script.write_text("#!/usr/bin/env python\n")
+    monkeypatch.setattr(launcher.sys, "argv", [str(script), "py_func=train"])
+    assert launcher.script_path("nuplan_run_training") == str(script)
+    monkeypatch.setattr(launcher.sys, "argv", ["-c"])
+    assert launcher.script_path("nuplan_run_training") == "nuplan_run_training"

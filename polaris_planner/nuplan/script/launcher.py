@@ -122,6 +122,16 @@ def build_overrides(args: Sequence[str], entry: EntryPoint, with_tuplan: bool) -
     return [*rest, f"{SEARCH_PATH_OVERRIDE}[{','.join(unique)}]"]
 
 
+def script_path(program: str) -> str:
+    """The running script's own path when it is one, else `program`.
+
+    Lightning's DDP starts the other processes by re-running `sys.argv[0]` (made absolute against the
+    original working directory), so it must stay the console script's real path, not a bare name.
+    """
+    current = sys.argv[0] if sys.argv else ""
+    return current if current and os.path.isfile(current) else program
+
+
 def launch(entry: EntryPoint, args: Sequence[str], program: str) -> int:
     """Run the devkit's entry point with our overrides; 2 when the devkit is missing."""
     if not devkit_available():
@@ -132,7 +142,7 @@ def launch(entry: EntryPoint, args: Sequence[str], program: str) -> int:
     main: Callable[[], None] = importlib.import_module(entry.module).main
     for key, value in applied.items():
         logger.info("%s: %s=%s (default)", program, key, value)
-    sys.argv = [program, *overrides]
+    sys.argv = [script_path(program), *overrides]
     main()
     return 0
 

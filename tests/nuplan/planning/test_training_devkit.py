@@ -115,7 +115,10 @@ def test_unsupported_py_func_is_named(cache, scenario_dir):
 def test_ddp_on_two_cpu_processes(cache, scenario_dir, env):
     path, _ = cache
     group = env / "ddp_exp"
-    command = [sys.executable, "-m", "polaris_planner.nuplan.planning.script.run_training",
+    # Through the console script when installed: DDP re-runs sys.argv[0], which must be a real path.
+    script = shutil.which("nuplan_run_training", path=str(Path(sys.executable).parent))
+    entry = [script] if script else [sys.executable, "-m", "polaris_planner.nuplan.planning.script.run_training"]
+    command = [*entry,
                *_overrides(scenario_dir, path, "py_func=train", "cache.use_cache_without_dataset=true",
                            "lightning.trainer.params.strategy=ddp", "lightning.trainer.params.devices=2",
                            "lightning.trainer.params.accelerator=cpu", "data_loader.params.batch_size=1",
