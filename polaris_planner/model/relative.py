@@ -18,7 +18,7 @@ exists. Keys marked invalid get zero attention weight: a padded token changes no
 
 Every pair-sized step of a layer depends only on its query row, so the pairs are processed in blocks
 of query rows (`ROW_BLOCK_PAIRS` pairs each) and the edges are kept as a list of such blocks: each
-block's temporaries (~1 MB) stay in the CPU cache and are recycled by the allocator, instead of
+block's temporaries (~4 MB) stay in cache and are recycled by the allocator, instead of
 10-50 MB tensors that are page-faulted afresh on every call (what made batch 8 slower per sample).
 Parameter names and shapes are those of a plain implementation (`proj_memory.0`, `multihead_attn.*`).
 """
@@ -36,10 +36,11 @@ from torch import Tensor
 from polaris_planner.model.blocks import mlp
 
 
-# Pairs per row block: 2048 pairs x 128 channels x 4 bytes = 1 MB per block tensor, so the handful of
-# temporaries of one block fit in a 2-4 MB L2 cache. Measured (1 thread, N = 113): blocks of 1k-8k pairs
-# cost the same at batch 1; unblocked, batch 8 cost 1.6x more per sample than blocked.
-ROW_BLOCK_PAIRS = 2048
+# Pairs per row block: 8192 pairs x 128 channels x 4 bytes = 4 MB per block tensor. Measured (scene
+# encoder, N = 113, quiet machine, ms per sample): 2048 / 8192 / 32768 pairs / unblocked gave 56 / 55 /
+# 62 / 63 at batch 1 on 1 thread, 33 / 31 / 37 / 58 at batch 8 on 2 threads; unblocked, the
+# temporaries are page-faulted afresh on every call.
+ROW_BLOCK_PAIRS = 8192
 
 
 def row_blocks(batch: int, rows: int, keys: int) -> List[slice]:
