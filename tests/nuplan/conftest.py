@@ -92,5 +92,35 @@ def compose_simulation(*overrides: str):
         return compose(config_name="default_simulation", overrides=args)
 
 
+def run_nonreactive_simulation(group: Path, scenario_dir: Path, tokens: List[str], experiment: str, *overrides: str) -> Path:
+    """One NR-CLS run of the devkit's run_simulation on the given scenario files, with the metric file
+    and aggregator callbacks, the launcher's environment defaults and `group` as the experiment root;
+    returns the run's output folder."""
+    from nuplan.planning.script.run_simulation import run_simulation
+
+    from polaris_planner.nuplan.script.launcher import environment_defaults
+
+    quoted = ",".join(f"'{token}'" for token in tokens)
+    cfg = compose_simulation(
+        *overrides,
+        "scenario_builder=polaris_synthetic",
+        f"scenario_builder.path={scenario_dir}",
+        "scenario_filter=all_scenarios",
+        f"scenario_filter.scenario_tokens=[{quoted}]",
+        "worker=sequential",
+        "exit_on_failure=true",
+        f"group={group}",
+        f"experiment_name={experiment}",
+        "experiment_uid=run",
+        "main_callback=[metric_file_callback,metric_aggregator_callback]",
+    )
+    with pytest.MonkeyPatch.context() as patch:
+        for key, value in environment_defaults().items():
+            patch.setenv(key, value)
+        patch.setenv("NUPLAN_EXP_ROOT", str(group))
+        run_simulation(cfg)
+    return Path(cfg.output_dir)
+
+
 def tokens_of(scenarios: List) -> List[str]:
     return sorted(scenario.token for scenario in scenarios)

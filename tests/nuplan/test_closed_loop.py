@@ -16,10 +16,7 @@ from tests.nuplan.conftest import DEVKIT_REASON
 
 pytest.importorskip("nuplan", reason=DEVKIT_REASON)
 
-from nuplan.planning.script.run_simulation import run_simulation  # noqa: E402
-
-from polaris_planner.nuplan.script.launcher import environment_defaults  # noqa: E402
-from tests.nuplan.conftest import compose_simulation  # noqa: E402
+from tests.nuplan.conftest import run_nonreactive_simulation  # noqa: E402
 
 EXPERT_MIN_SCORE = 0.95
 MIN_SEPARATION = 0.3
@@ -30,26 +27,11 @@ SCENARIOS = ("following_lane_with_lead/0", "starting_left_turn/0")
 def run_dir(devkit_scenarios, scenario_dir, tmp_path_factory) -> Path:
     """One NR-CLS run of the log-replay and braking planners on two scenarios."""
     group = tmp_path_factory.mktemp("closed_loop")
-    tokens = ",".join(f"'{devkit_scenarios[key].token}'" for key in SCENARIOS)
-    cfg = compose_simulation(
+    tokens = [devkit_scenarios[key].token for key in SCENARIOS]
+    return run_nonreactive_simulation(
+        group, scenario_dir, tokens, "closed_loop_test",
         "+planner.braking_planner._target_=polaris_planner.nuplan.braking_planner.BrakingPlanner",
-        "scenario_builder=polaris_synthetic",
-        f"scenario_builder.path={scenario_dir}",
-        "scenario_filter=all_scenarios",
-        f"scenario_filter.scenario_tokens=[{tokens}]",
-        "worker=sequential",
-        "exit_on_failure=true",
-        f"group={group}",
-        "experiment_name=closed_loop_test",
-        "experiment_uid=run",
-        "main_callback=[metric_file_callback,metric_aggregator_callback]",
     )
-    with pytest.MonkeyPatch.context() as patch:
-        for key, value in environment_defaults().items():
-            patch.setenv(key, value)
-        patch.setenv("NUPLAN_EXP_ROOT", str(group))
-        run_simulation(cfg)
-    return Path(cfg.output_dir)
 
 
 def _final_scores(run_dir: Path) -> dict:

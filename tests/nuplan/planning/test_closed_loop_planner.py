@@ -12,12 +12,10 @@ from tests.nuplan.conftest import DEVKIT_REASON
 
 pytest.importorskip("nuplan", reason=DEVKIT_REASON)
 
-from nuplan.planning.script.run_simulation import run_simulation  # noqa: E402
 from nuplan.planning.simulation.simulation_log import SimulationLog  # noqa: E402
 
 from polaris_planner.nuplan.planning.simulation.planner.polaris_planner import PolarisPlanner  # noqa: E402
-from polaris_planner.nuplan.script.launcher import environment_defaults  # noqa: E402
-from tests.nuplan.test_configs import compose_simulation  # noqa: E402
+from tests.nuplan.conftest import run_nonreactive_simulation  # noqa: E402
 from tests.training.synthetic import tiny_checkpoint  # noqa: E402
 
 SCENARIOS = ("following_lane_with_lead/0", "starting_left_turn/0")
@@ -28,29 +26,14 @@ DURATION_S = 6.0  # 60 planner steps per scenario keep the test short; the bench
 def run_dir(devkit_scenarios, scenario_dir, tmp_path_factory) -> Path:
     group = tmp_path_factory.mktemp("polaris_closed_loop")
     checkpoint = tiny_checkpoint(group / "tiny.pt")
-    tokens = ",".join(f"'{devkit_scenarios[key].token}'" for key in SCENARIOS)
-    cfg = compose_simulation(
+    tokens = [devkit_scenarios[key].token for key in SCENARIOS]
+    return run_nonreactive_simulation(
+        group, scenario_dir, tokens, "polaris_closed_loop_test",
         "planner=polaris_planner",
         f"planner.polaris_planner.checkpoint_path={checkpoint}",
         "planner.polaris_planner.torch_threads=1",
-        "scenario_builder=polaris_synthetic",
-        f"scenario_builder.path={scenario_dir}",
         f"scenario_builder.scenario_duration={DURATION_S}",
-        "scenario_filter=all_scenarios",
-        f"scenario_filter.scenario_tokens=[{tokens}]",
-        "worker=sequential",
-        "exit_on_failure=true",
-        f"group={group}",
-        "experiment_name=polaris_closed_loop_test",
-        "experiment_uid=run",
-        "main_callback=[metric_file_callback,metric_aggregator_callback]",
     )
-    with pytest.MonkeyPatch.context() as patch:
-        for key, value in environment_defaults().items():
-            patch.setenv(key, value)
-        patch.setenv("NUPLAN_EXP_ROOT", str(group))
-        run_simulation(cfg)
-    return Path(cfg.output_dir)
 
 
 def test_every_simulation_succeeds_without_fallbacks(run_dir):
