@@ -1,7 +1,9 @@
 """Open-loop evaluation of Polaris and the two baselines on the same frames of held-out scenarios.
 
 Every method yields, per frame, K ego-frame modes with probabilities (a baseline: one mode, p = 1)
-and the headings of its top mode. The same metric code scores all of them:
+and the headings of its top mode. Polaris is scored on its last stage ("polaris", what the planner
+drives) and on its first ("polaris_proposal", to show what the refinement stages add). The same metric
+code scores all of them:
 - minADE1/minFDE1: the top-scoring mode (what the planner drives); minADE6/minFDE6, MR (2 m, over the
   6 modes) and brier_minFDE (6 modes). A method with fewer modes is scored on the modes it has, so a
   baseline's k=6 numbers equal its k=1 numbers.
@@ -37,6 +39,7 @@ from polaris_planner.scene.schema import DT
 logger = logging.getLogger(__name__)
 
 POLARIS = "polaris"
+POLARIS_PROPOSAL = "polaris_proposal"  # the first stage's modes: shows what the refinement stages add
 CONSTANT_VELOCITY = "constant_velocity"
 LANE_FOLLOWING = "lane_following"
 METRIC_KEYS = ("minFDE1", "minFDE6", "minADE1", "minADE6", "MR", "brier_minFDE", "OLS", "OLS_scenario")
@@ -77,12 +80,15 @@ def baseline_predictions(frames: Sequence[Frame], dt: float = DT) -> Dict[str, L
     return out
 
 
-def polaris_predictions(modes: Sequence[SceneModes]) -> List[FramePrediction]:
-    """Refined (last-stage) modes; the top mode's headings follow its path."""
+def polaris_predictions(modes: Sequence[SceneModes], stage: str = "refined") -> List[FramePrediction]:
+    """The "refined" (last-stage, what the planner drives) or "proposal" (first-stage) modes; the top
+    mode's headings follow its path."""
+    if stage not in ("refined", "proposal"):
+        raise ValueError(f"stage must be 'refined' or 'proposal', got {stage!r}")
     out = []
     for m in modes:
-        top = m.refined_xy[int(np.argmax(m.refined_prob))]
-        out.append(FramePrediction(m.refined_xy, m.refined_prob, path_headings(top)))
+        xy, prob = (m.refined_xy, m.refined_prob) if stage == "refined" else (m.proposal_xy, m.proposal_prob)
+        out.append(FramePrediction(xy, prob, path_headings(xy[int(np.argmax(prob))])))
     return out
 
 
@@ -118,7 +124,8 @@ class MetricAccumulator:
     def report(self, num_scenarios: int) -> "EvaluationReport":
         """The summary with methods in a fixed order (Polaris first)."""
         metrics = self.summary()
-        ordered = {m: metrics[m] for m in (POLARIS, CONSTANT_VELOCITY, LANE_FOLLOWING) if m in metrics}
+        order = (POLARIS, POLARIS_PROPOSAL, CONSTANT_VELOCITY, LANE_FOLLOWING)
+        ordered = {m: metrics[m] for m in order if m in metrics}
         return EvaluationReport(ordered, num_scenarios, self.num_frames)
 
     def summary(self) -> Dict[str, Dict[str, float]]:
@@ -179,6 +186,7 @@ def predict_frames(
         return predictions, None
     modes = predict_modes(model, [f.sample for f in frames], batch_size)
     predictions[POLARIS] = polaris_predictions(modes)
+    predictions[POLARIS_PROPOSAL] = polaris_predictions(modes, "proposal")
     return predictions, modes
 
 

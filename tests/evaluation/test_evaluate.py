@@ -15,7 +15,7 @@ from polaris_planner.evaluation.evaluate import EvaluationConfig, evaluate_files
 from polaris_planner.evaluation.frames import FrameConfig, frame_indices, scenario_files, split_by_scenario
 from tests.training.synthetic import FEATURES, tiny_checkpoint, tiny_scenario, write_scenarios
 
-METHODS = {"polaris", "constant_velocity", "lane_following"}
+METHODS = {"polaris", "polaris_proposal", "constant_velocity", "lane_following"}
 KEYS = {"minFDE1", "minFDE6", "minADE1", "minADE6", "MR", "brier_minFDE", "OLS", "OLS_scenario"}
 
 
@@ -44,6 +44,8 @@ def test_evaluate_cli_json_is_keyed_by_method(tmp_path, capsys):
     assert result["constant_velocity"]["minFDE6"] == result["constant_velocity"]["minFDE1"]  # one mode
     assert result["polaris"]["minFDE6"] <= result["polaris"]["minFDE1"]
     assert result["polaris"]["minFDE1"] > 1.0
+    # the proposal row scores the first stage, not a copy of the last
+    assert result["polaris_proposal"]["minADE6"] != result["polaris"]["minADE6"]
 
 
 def test_evaluate_table_and_baselines_only(tmp_path, capsys):
