@@ -66,6 +66,10 @@ class PolarisConfig:
     refinement_stages: int = 2  # paper ablation: 0..3
     refinement_layers: int = 2  # relative layers per refinement stage
     refinement_self_blocks: int = 2
+    # metres per unit of r and dr in the refinement's re-encoding of the previous stage's trajectory
+    # (ours; 1.0 = raw metres as in the authors' release, whose 480-wide encoding of r then outweighs
+    # the mode feature it is added to by ~3-9x in a young network)
+    refinement_distance_scale: float = 1.0
 
     # --- ablation switches (paper section "Ablation study") ---
     coordinates: Coordinates = "polar"  # representation of inputs and outputs
@@ -106,6 +110,8 @@ class PolarisConfig:
                 raise ValueError(f"PolarisConfig.{name} must be in [0, 1), got {getattr(self, name)}")
         if self.speed_limit_scale <= 0:
             raise ValueError(f"speed_limit_scale must be > 0, got {self.speed_limit_scale}")
+        if self.refinement_distance_scale <= 0:
+            raise ValueError(f"refinement_distance_scale must be > 0, got {self.refinement_distance_scale}")
 
     @property
     def num_stages(self) -> int:

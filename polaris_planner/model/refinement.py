@@ -17,19 +17,21 @@ from polaris_planner.model.inputs import TokenGeometry, pair_edges, relation_dim
 from polaris_planner.model.relative import RelativeTransformer
 
 
-def trajectory_step_features(trajectory: Tensor, coordinates: str) -> Tensor:
+def trajectory_step_features(trajectory: Tensor, coordinates: str, distance_scale: float = 1.0) -> Tensor:
     """(B, K, F, 2) trajectory -> (B, K, F * C) per-step re-encoding input (step -1 is the origin).
 
-    Polar: (r, dr, cos theta, sin theta, cos dtheta, sin dtheta); Cartesian: (x, y, dx, dy).
+    Polar: (r, dr, cos theta, sin theta, cos dtheta, sin dtheta); Cartesian: (x, y, dx, dy); distances
+    (r, dr, x, y, dx, dy) divided by `distance_scale` metres.
     """
     previous = torch.cat([torch.zeros_like(trajectory[..., :1, :]), trajectory[..., :-1, :]], dim=-2)
     delta = trajectory - previous
     if coordinates == "polar":
         r, theta, dtheta = trajectory[..., 0], trajectory[..., 1], delta[..., 1]
-        parts = [r, delta[..., 0], torch.cos(theta), torch.sin(theta), torch.cos(dtheta), torch.sin(dtheta)]
+        parts = [r / distance_scale, delta[..., 0] / distance_scale, torch.cos(theta), torch.sin(theta),
+                 torch.cos(dtheta), torch.sin(dtheta)]
         features = torch.stack(parts, dim=-1)
     else:
-        features = torch.cat([trajectory, delta], dim=-1)
+        features = torch.cat([trajectory, delta], dim=-1) / distance_scale
     return features.flatten(-2)
 
 
@@ -72,7 +74,7 @@ class RefinementStage(nn.Module):
         """modes (B, K, D), previous (B, K, F, 2) in output coordinates, scene (B, N, D)."""
         coords = self.config.coordinates
         previous = previous.detach()  # each stage learns to refine, not to move the stage before it
-        modes = modes + self.re_input(trajectory_step_features(previous, coords))
+        modes = modes + self.re_input(trajectory_step_features(previous, coords, self.config.refinement_distance_scale))
         if self.config.attention == "relative":
             edges = pair_edges(self.config.relation_coordinates, endpoint_geometry(previous, coords), geometry)
             modes = self.relative(modes, scene, edges, geometry.valid)

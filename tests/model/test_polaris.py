@@ -216,3 +216,21 @@ def test_ego_only_scene_without_map_elements():
     assert terms["agents/cartesian"] == 0  # no other agents: the term is empty, not NaN
     terms["loss"].backward()
     assert torch.isfinite(terms["loss"])
+
+
+def test_refinement_distance_scale_only_divides_the_re_encoded_distances():
+    config = tiny_config()
+    raw = Polaris(config).eval()
+    scaled = Polaris(dataclasses.replace(config, refinement_distance_scale=10.0)).eval()
+    scaled.load_state_dict(raw.state_dict())
+    assert len(scaled.refinements) > 0
+    with torch.no_grad():
+        for stage in scaled.refinements:
+            first = stage.re_input[0].weight
+            first.view(first.shape[0], config.future_steps, 6)[..., :2] *= 10.0  # (r, dr) of every step
+    batch = collate(scene_samples(config, 2))
+    expected, got = _outputs(raw, batch), _outputs(scaled, batch)
+    for name in expected:
+        torch.testing.assert_close(got[name], expected[name], rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="refinement_distance_scale"):
+        PolarisConfig(refinement_distance_scale=0.0)
