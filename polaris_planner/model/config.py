@@ -67,8 +67,8 @@ class PolarisConfig:
     refinement_layers: int = 2  # relative layers per refinement stage
     refinement_self_blocks: int = 2
     # metres per unit of r and dr in the refinement's re-encoding of the previous stage's trajectory
-    # (ours; 1.0 = raw metres as in the authors' release, whose 480-wide encoding of r then outweighs
-    # the mode feature it is added to by ~3-9x in a young network)
+    # (ours; 1.0 = raw metres as in the authors' release; its encoding then outweighs the mode feature
+    # it is added to by 2.5-9x in a young network)
     refinement_distance_scale: float = 1.0
 
     # --- ablation switches (paper section "Ablation study") ---
