@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 
 import pytest
 import torch
@@ -91,7 +92,7 @@ def test_options_map_onto_the_configs():
         apply_overrides(PolarisConfig.nuplan(), ["coordinates=spherical"])
 
 
-def test_init_weights_starts_a_new_run_from_a_checkpoint(tmp_path, capsys):
+def test_init_weights_starts_a_new_run_from_a_checkpoint(tmp_path, capsys, caplog):
     data = tmp_path / "data"
     write_scenarios(data, 2)
     common = ["train", "--data", str(data), "--batch-size", "16", "--val-fraction", "0.5", "--no-progress", "--json",
@@ -100,7 +101,10 @@ def test_init_weights_starts_a_new_run_from_a_checkpoint(tmp_path, capsys):
     first = _train(common + ["--out", str(tmp_path / "first")] + options, capsys)
     # lr 1e-30: AdamW's one step moves no weight measurably, so the new run exports the initial weights;
     # no model options given: the network config must still come from the checkpoint.
-    second = _train(common + ["--out", str(tmp_path / "second"), "--lr", "1e-30", "--init-weights", first["exported"]], capsys)
+    with caplog.at_level(logging.WARNING, logger="polaris_planner.training.train"):
+        second = _train(common + ["--out", str(tmp_path / "second"), "--lr", "1e-30", "--init-weights", first["exported"]],
+                        capsys)
+    assert "the given network config is ignored (the checkpoint's differs in hidden_dim" in caplog.text
     initial, continued = load_checkpoint(first["exported"]), load_checkpoint(second["exported"])
     assert continued.model_config == tiny_model_config()
     assert continued.metadata["initialised_from"] == first["exported"]
