@@ -74,7 +74,8 @@ class RefinementStage(nn.Module):
         """modes (B, K, D), previous (B, K, F, 2) in output coordinates, scene (B, N, D)."""
         coords = self.config.coordinates
         previous = previous.detach()  # each stage learns to refine, not to move the stage before it
-        modes = modes + self.re_input(trajectory_step_features(previous, coords, self.config.refinement_distance_scale))
+        step_features = trajectory_step_features(previous, coords, self.config.refinement_distance_scale)
+        modes = modes + self.re_input(step_features)
         if self.config.attention == "relative":
             edges = pair_edges(self.config.relation_coordinates, endpoint_geometry(previous, coords), geometry)
             modes = self.relative(modes, scene, edges, geometry.valid)

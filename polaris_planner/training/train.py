@@ -163,11 +163,11 @@ def train(config: TrainRunConfig) -> TrainResult:
         logger.info("starting from the weights of %s: network and feature configs come from it", config.init_weights)
         for name, given, recorded in (("network", config.model, initial.model_config),
                                       ("feature", config.features, initial.feature_config)):
-            ignored = [f.name for f in dataclasses.fields(given)
-                       if type(given) is type(recorded) and getattr(given, f.name) != getattr(recorded, f.name)]
-            if ignored or type(given) is not type(recorded):
+            if given != recorded:
+                differing = [f.name for f in dataclasses.fields(recorded)
+                             if getattr(given, f.name, None) != getattr(recorded, f.name)]
                 logger.warning("init_weights: the given %s config is ignored (the checkpoint's differs in %s)", name,
-                               ", ".join(ignored) or type(recorded).__name__)
+                               ", ".join(differing))
         config.model, config.features = initial.model_config, initial.feature_config
         features = config.features
     train_set, val_set = prepare_data(config, features)
