@@ -9,12 +9,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pandas as pd
 import pytest
 
 from tests.nuplan.conftest import DEVKIT_REASON
 
 pytest.importorskip("nuplan", reason=DEVKIT_REASON)
+
+import pandas as pd  # noqa: E402  (a devkit dependency)
 
 from tests.nuplan.conftest import run_nonreactive_simulation  # noqa: E402
 

@@ -5,12 +5,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pandas as pd
 import pytest
 
 from tests.nuplan.conftest import DEVKIT_REASON
 
 pytest.importorskip("nuplan", reason=DEVKIT_REASON)
+
+import pandas as pd  # noqa: E402  (a devkit dependency)
 
 from nuplan.planning.simulation.simulation_log import SimulationLog  # noqa: E402
 
