@@ -11,6 +11,7 @@ import logging
 from typing import List, Optional
 
 from polaris_planner import __version__
+from polaris_planner.runtime import retain_freed_memory
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -32,6 +33,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+    retain_freed_memory()  # this process exists to run the network: reuse its freed tensor memory
     try:
         return int(args.func(args) or 0)
     except ValueError as error:

@@ -30,6 +30,7 @@ from tqdm import tqdm
 from polaris_planner.contract import PolarisBatch, collate, empty_sample
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.polaris import Polaris
+from polaris_planner.runtime import retain_freed_memory
 
 log = logging.getLogger("bench_model")
 
@@ -134,11 +135,16 @@ def _read_status_kb(field: str) -> int:
     raise RuntimeError(f"{field} not in /proc/self/status (this script measures memory on Linux)")
 
 
-def bench_case(case: Case, repeats: int, warmup: int, threads: int) -> Dict[str, object]:
+def bench_case(case: Case, repeats: int, warmup: int, threads: int, keep_freed: bool) -> Dict[str, object]:
     """Time one case in this (fresh) process. Peak memory: after the warm-up (libraries and kernels
     loaded), free heap memory is handed back to the OS and the resident high-water mark is reset;
     the peak is then the high-water mark during the timed passes minus the resident size before them,
-    i.e. the working memory of a forward pass (weights, batch and interpreter excluded)."""
+    i.e. the working memory of a forward pass (weights, batch and interpreter excluded).
+
+    `keep_freed`: keep freed memory for reuse, as the planner and the CLI do (`polaris_planner.runtime`);
+    without it every pass page-faults its temporaries afresh."""
+    if keep_freed:
+        retain_freed_memory()
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = Polaris(make_config(case.preset)).eval()
@@ -174,10 +180,10 @@ def bench_case(case: Case, repeats: int, warmup: int, threads: int) -> Dict[str,
     }
 
 
-def run(repeats: int, warmup: int, threads: int, cases: List[Case]) -> Dict[str, object]:
+def run(repeats: int, warmup: int, threads: int, cases: List[Case], keep_freed: bool) -> Dict[str, object]:
     """All cases, each in its own process (clean memory high-water mark, no allocator carry-over)."""
     torch.set_num_threads(threads)
-    result: Dict[str, object] = {"threads": threads, "repeats": repeats}
+    result: Dict[str, object] = {"threads": threads, "repeats": repeats, "retain_freed_memory": keep_freed}
     result["load_average_before"] = os.getloadavg()[0]
     result["matmul_gflops_before"] = matmul_gflops()
     result["params"] = {
@@ -186,7 +192,7 @@ def run(repeats: int, warmup: int, threads: int, cases: List[Case]) -> Dict[str,
     forward: Dict[str, object] = {}
     for case in tqdm(cases, desc="cases", disable=None):
         command = [sys.executable, __file__, "--worker", case.name, "--repeats", str(repeats),
-                   "--warmup", str(warmup), "--threads", str(threads)]
+                   "--warmup", str(warmup), "--threads", str(threads)] + ([] if keep_freed else ["--default-allocator"])
         done = subprocess.run(command, check=True, capture_output=True, text=True)
         forward[case.name] = json.loads(done.stdout)
     result["forward_ms"] = forward
@@ -198,7 +204,8 @@ def run(repeats: int, warmup: int, threads: int, cases: List[Case]) -> Dict[str,
 def print_human(result: Dict[str, object]) -> None:
     print(f"threads {result['threads']}, {result['repeats']} repeats; matmul 2048^2 fp32: "
           f"{result['matmul_gflops_before']:.0f} GFLOP/s before, {result['matmul_gflops_after']:.0f} after; "
-          f"load average {result['load_average_before']:.1f} -> {result['load_average_after']:.1f}")
+          f"load average {result['load_average_before']:.1f} -> {result['load_average_after']:.1f}; "
+          f"{'freed memory retained for reuse' if result['retain_freed_memory'] else 'default allocator'}")
     for preset, count in result["params"].items():
         print(f"parameters {preset:7s} {count:,}")
     print(f"{'case':10s} {'median':>8s} {'min':>8s} {'/sample':>8s} {'cpu':>8s} {'peak MB':>8s}  components (ms)")
@@ -215,15 +222,17 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--cases", nargs="*", default=[c.name for c in CASES], choices=[c.name for c in CASES])
+    parser.add_argument("--default-allocator", action="store_true",
+                        help="leave glibc's malloc settings as they are (the planner keeps freed memory for reuse)")
     parser.add_argument("--worker", choices=[c.name for c in CASES], help=argparse.SUPPRESS)
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     if args.worker:  # internal: one case in a fresh process, JSON on stdout
         case = next(c for c in CASES if c.name == args.worker)
-        print(json.dumps(bench_case(case, args.repeats, args.warmup, args.threads)))
+        print(json.dumps(bench_case(case, args.repeats, args.warmup, args.threads, not args.default_allocator)))
         return
     cases = [c for c in CASES if c.name in args.cases]
-    result = run(args.repeats, args.warmup, args.threads, cases)
+    result = run(args.repeats, args.warmup, args.threads, cases, not args.default_allocator)
     if args.json:
         print(json.dumps(result))
     else:

@@ -138,7 +138,8 @@ def run(args: argparse.Namespace) -> Dict:
     with tempfile.TemporaryDirectory() as scratch:
         checkpoint, origin = resolve_checkpoint(args.checkpoint, Path(scratch))
         scenarios = build_scenarios(args.types, len(args.types), args.seed)
-        planner = PolarisPlanner(checkpoint_path=str(checkpoint), torch_threads=args.threads)
+        planner = PolarisPlanner(checkpoint_path=str(checkpoint), torch_threads=args.threads,
+                                 retain_freed_memory=not args.default_allocator)
         totals: Dict[str, List[float]] = {"total": [], "features": [], "inference": [], "conversion": [], "cpu": []}
         fallbacks = 0
         started = time.perf_counter()
@@ -170,6 +171,7 @@ def run(args: argparse.Namespace) -> Dict:
     return {
         "checkpoint": origin,
         "threads": args.threads,
+        "retain_freed_memory": not args.default_allocator,
         "timing_steps": len(totals["total"]),
         "timing_scenarios": [scenario.scenario_type for scenario in scenarios],
         "timing_wall_s": timing_wall,
@@ -193,6 +195,8 @@ def main() -> None:
                         help="scenario types of the timing phase (one 15 s simulation each; the first is re-used "
                              "for the memory phase)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--default-allocator", action="store_true",
+                        help="leave glibc's malloc settings as they are (planner option retain_freed_memory=false)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     if args.steps <= EARLY_STEP:

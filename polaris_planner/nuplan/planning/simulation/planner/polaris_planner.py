@@ -48,6 +48,7 @@ from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.pol
     PolarisFeatureBuilder,
 )
 from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.scene import NuplanFeatureConfig
+from polaris_planner.runtime import retain_freed_memory
 
 logger = logging.getLogger(__name__)
 
@@ -106,10 +107,12 @@ class PolarisPlanner(AbstractPlanner):
         torch_threads: Optional[int] = None,
         map_refresh_distance: float = NuplanFeatureConfig.map_refresh_distance,
         conversion: Optional[Dict[str, Any]] = None,
+        retain_freed_memory: bool = True,
     ) -> None:
         self._configure(dict(
             checkpoint_path=checkpoint_path, device=device, torch_threads=torch_threads,
             map_refresh_distance=map_refresh_distance, conversion=dict(conversion or {}),
+            retain_freed_memory=retain_freed_memory,
         ))
         self._load()  # fail now, with the checkpoint's problem, rather than at the first step
 
@@ -135,6 +138,7 @@ class PolarisPlanner(AbstractPlanner):
         self.checkpoint_path = Path(path) if path else DEFAULT_CHECKPOINT
         self.device = resolve_device(arguments["device"])
         self.torch_threads = arguments["torch_threads"]
+        self.retain_freed_memory = arguments["retain_freed_memory"]
         self.conversion = ConversionConfig(**arguments["conversion"])
         self.nuplan_config = NuplanFeatureConfig(map_refresh_distance=arguments["map_refresh_distance"])
         self._model: Optional[torch.nn.Module] = None
@@ -157,6 +161,8 @@ class PolarisPlanner(AbstractPlanner):
     def initialize(self, initialization: PlannerInitialization) -> None:
         if self.torch_threads:
             torch.set_num_threads(int(self.torch_threads))
+        if self.retain_freed_memory and self.device.type == "cpu":
+            retain_freed_memory()  # process-wide, like the thread count: see polaris_planner.runtime
         if self._model is None:
             self._load()
         self._initialization = initialization
