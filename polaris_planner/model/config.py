@@ -24,6 +24,10 @@ _CHOICES: Dict[str, tuple] = {
     "loss_coordinates": ("polar", "cartesian", "both"),
 }
 
+# Fields that shape training only (regularisation and objective), not the parameters or the inference
+# output: a run that starts from a checkpoint's weights may set them anew.
+TRAINING_FIELDS = ("dropout", "drop_path", "label_smoothing", "loss_coordinates")
+
 
 @dataclass
 class PolarisConfig:

@@ -9,11 +9,11 @@ import logging
 import sys
 import typing
 from pathlib import Path
-from typing import Any, List, Sequence, TypeVar
+from typing import Any, Dict, List, Sequence, TypeVar
 
 from polaris_planner.features.cache import SamplingConfig
 from polaris_planner.features.config import AugmentationConfig, FeatureConfig
-from polaris_planner.model.config import PolarisConfig
+from polaris_planner.model.config import TRAINING_FIELDS, PolarisConfig
 
 logger = logging.getLogger(__name__)
 
@@ -63,6 +63,14 @@ def model_config_from_args(args: argparse.Namespace) -> PolarisConfig:
     return apply_overrides(config, args.model_option)
 
 
+def training_options_from_args(args: argparse.Namespace) -> Dict[str, Any]:
+    """The explicitly given `--model-option`s that change training only (`TRAINING_FIELDS`): they apply to a
+    checkpoint's network config under `--init-weights` too."""
+    given = {item.partition("=")[0].strip().replace("-", "_") for item in args.model_option}
+    config = model_config_from_args(args)
+    return {name: getattr(config, name) for name in TRAINING_FIELDS if name in given}
+
+
 def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "train", help="train Polaris on a folder of scenario files (no devkit needed)",
@@ -91,7 +99,8 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     start.add_argument("--resume", default=None, help="a training checkpoint, or 'last' for <out>/checkpoints/last.ckpt")
     start.add_argument("--init-weights", type=Path, default=None,
                         help="start a new run (fresh optimiser and schedule) from this checkpoint's weights and "
-                             "configs, e.g. the shipped one, to train it further on other data or longer")
+                             "configs, e.g. the shipped one, to train it further on other data or longer; "
+                             "--model-option may still set its training-only fields (" + ", ".join(TRAINING_FIELDS) + ")")
     parser.add_argument("--cartesian", action="store_true", help="the Cartesian ablation (inputs/outputs in x, y)")
     parser.add_argument("--model-option", action="append", default=[], metavar="KEY=VALUE",
                         help="set any PolarisConfig field, e.g. refinement_stages=0 or attention=vanilla")
@@ -132,6 +141,7 @@ def _train(args: argparse.Namespace) -> int:
         weight_decay=args.weight_decay, val_fraction=args.val_fraction, seed=args.seed, max_time_s=args.max_time,
         max_steps=args.max_steps, threads=args.threads, loader_workers=args.workers, cache_workers=args.cache_workers,
         resume=args.resume, init_weights=args.init_weights, progress=not args.no_progress, export_half=args.export_half,
+        training_options=training_options_from_args(args),
     )
     result = train(config)
     summary = {

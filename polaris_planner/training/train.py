@@ -26,7 +26,7 @@ from polaris_planner.contract import collate
 from polaris_planner.evaluation.frames import scenario_files, split_by_scenario
 from polaris_planner.features.cache import CachedSampleDataset, SamplingConfig, build_cache
 from polaris_planner.features.config import AugmentationConfig, FeatureConfig
-from polaris_planner.model.config import PolarisConfig
+from polaris_planner.model.config import TRAINING_FIELDS, PolarisConfig
 from polaris_planner.training.callbacks import Throughput, ThroughputMonitor
 from polaris_planner.training.lightning_module import PolarisLightningModule
 from polaris_planner.training.optim import OptimConfig
@@ -65,6 +65,9 @@ class TrainRunConfig:
     cache_workers: int = 1
     resume: Optional[Path] = None
     init_weights: Optional[Path] = None  # start from these weights (and their configs), fresh schedule
+    # With init_weights: values for the checkpoint's TRAINING_FIELDS (e.g. {"dropout": 0.0}), which do not
+    # change the parameters; every other network field comes from the checkpoint.
+    training_options: Dict[str, Any] = field(default_factory=dict)
     progress: bool = True
     export_half: bool = False
 
@@ -79,6 +82,9 @@ class TrainRunConfig:
         if self.resume is not None and self.init_weights is not None:
             raise ValueError("resume continues a run (weights, optimiser, schedule); init_weights starts a new "
                              "one from a checkpoint's weights: give one of them")
+        unknown = sorted(set(self.training_options) - set(TRAINING_FIELDS))
+        if unknown:
+            raise ValueError(f"training_options may set only {', '.join(TRAINING_FIELDS)}; got {', '.join(unknown)}")
 
     @property
     def feature_cache(self) -> Path:
@@ -161,14 +167,15 @@ def train(config: TrainRunConfig) -> TrainResult:
     elif config.init_weights is not None:
         initial = load_checkpoint(config.init_weights)
         logger.info("starting from the weights of %s: network and feature configs come from it", config.init_weights)
-        for name, given, recorded in (("network", config.model, initial.model_config),
-                                      ("feature", config.features, initial.feature_config)):
-            if given != recorded:
-                differing = [f.name for f in dataclasses.fields(recorded)
-                             if getattr(given, f.name, None) != getattr(recorded, f.name)]
+        for name, given, recorded, free in (("network", config.model, initial.model_config, TRAINING_FIELDS),
+                                            ("feature", config.features, initial.feature_config, ())):
+            differing = [f.name for f in dataclasses.fields(recorded)
+                         if f.name not in free and getattr(given, f.name, None) != getattr(recorded, f.name)]
+            if differing:
                 logger.warning("init_weights: the given %s config is ignored (the checkpoint's differs in %s)", name,
                                ", ".join(differing))
-        config.model, config.features = initial.model_config, initial.feature_config
+        config.model = dataclasses.replace(initial.model_config, **config.training_options)
+        config.features = initial.feature_config
         features = config.features
     train_set, val_set = prepare_data(config, features)
     steps_per_epoch = math.ceil(len(train_set) / config.batch_size)

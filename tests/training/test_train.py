@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 
@@ -13,6 +14,7 @@ from polaris_planner.checkpoints import load_checkpoint
 from polaris_planner.features.config import FeatureConfig
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.training.cli import add_train_parser, apply_overrides, model_config_from_args
+from polaris_planner.training.train import TrainRunConfig
 from tests.training.synthetic import tiny_model_config, write_scenarios
 
 TINY_OPTIONS = [
@@ -111,6 +113,20 @@ def test_init_weights_starts_a_new_run_from_a_checkpoint(tmp_path, capsys, caplo
     assert continued.state_dict.keys() == initial.state_dict.keys()
     assert all(torch.allclose(continued.state_dict[k], initial.state_dict[k], rtol=0, atol=1e-20) for k in initial.state_dict)
     assert torch.load(second["last_checkpoint"], weights_only=True)["global_step"] == 1  # a fresh schedule
+    # Training-only fields may be set anew (here: no dropout); the architecture still comes from the checkpoint.
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="polaris_planner.training.train"):
+        third = _train(common + ["--out", str(tmp_path / "third"), "--init-weights", first["exported"],
+                                 "--model-option", "dropout=0", "--model-option", "drop_path=0"], capsys)
+    ignored = [record.getMessage() for record in caplog.records if "is ignored" in record.getMessage()]
+    assert ignored and "hidden_dim" in ignored[0] and "dropout" not in ignored[0]
+    recorded = load_checkpoint(third["exported"]).model_config
+    assert recorded == dataclasses.replace(tiny_model_config(), dropout=0.0, drop_path=0.0)
+
+
+def test_training_options_must_be_training_only_fields(tmp_path):
+    with pytest.raises(ValueError, match="training_options may set only dropout"):
+        TrainRunConfig(data_dir=tmp_path, out_dir=tmp_path, training_options={"hidden_dim": 64})
 
 
 def test_resume_and_init_weights_exclude_each_other(tmp_path, capsys):
