@@ -13,8 +13,9 @@ from polaris_planner.runtime import retain_freed_memory
 
 _GLIBC = sys.platform.startswith("linux") and ctypes.util.find_library("c") is not None
 
-# Repeated work on 4 MB temporaries (the size of the relative encoder's row blocks); prints the page
-# faults of 50 repetitions after a warm-up.
+# Repeated work on three 40 MB temporaries: above glibc's largest dynamic mmap threshold (32 MB), so by
+# default each one is a fresh mapping whose pages all fault in. Prints the page faults of 10
+# repetitions after a warm-up.
 _PROBE = textwrap.dedent(
     """
     import resource, sys, torch
@@ -22,13 +23,13 @@ _PROBE = textwrap.dedent(
     if sys.argv[1] == "retain":
         assert retain_freed_memory()
     def work():
-        a = torch.ones(1 << 20)
+        a = torch.ones(10 << 20)
         b = a * 2.0
         return float((b + a).sum())
     for _ in range(3):
         work()
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(50):
+    for _ in range(10):
         work()
     print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
     """
@@ -43,8 +44,8 @@ def _faults(mode: str) -> int:
 @pytest.mark.skipif(not _GLIBC, reason="mallopt thresholds are a glibc (Linux) feature")
 def test_retained_memory_is_reused_without_page_faults() -> None:
     default, retained = _faults("default"), _faults("retain")
-    pages_per_temporary = 4 * 1024 * 1024 // 4096
-    assert default >= 50 * pages_per_temporary // 4  # glibc hands the blocks back: fresh pages again and again
+    pages_per_temporary = 40 * 1024 * 1024 // 4096
+    assert default >= 0.9 * 10 * 3 * pages_per_temporary  # handed back and faulted in again, every time
     assert retained < default / 4  # freed blocks are reused
 
 
