@@ -32,7 +32,7 @@ def retain_freed_memory(limit_bytes: int = DEFAULT_RETAINED_BYTES) -> bool:
     below that from the heap, and trim the heap only when more than that is free).
 
     Returns True when applied, False where the C library is not glibc (macOS, musl): there it is a
-    no-op, logged once at debug level, since it changes speed only, never results.
+    no-op, logged at debug level, since it changes speed only, never results.
     """
     if limit_bytes <= 0:
         raise ValueError(f"limit_bytes must be > 0, got {limit_bytes}")

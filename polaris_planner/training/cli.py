@@ -38,14 +38,19 @@ def _parse_value(raw: str, hint: Any, key: str) -> Any:
     return raw  # strings and Literal choices; the config validates them
 
 
+def override_key(item: str) -> str:
+    """The field name of one `KEY=VALUE` option (dashes accepted for underscores)."""
+    return item.partition("=")[0].strip().replace("-", "_")
+
+
 def apply_overrides(config: Config, overrides: Sequence[str]) -> Config:
     """`KEY=VALUE` strings -> a copy of the dataclass `config` with those fields replaced."""
     hints = typing.get_type_hints(type(config))
     names = {f.name for f in dataclasses.fields(config)}
     changes = {}
     for item in overrides:
-        key, sep, raw = item.partition("=")
-        key = key.strip().replace("-", "_")
+        _, sep, raw = item.partition("=")
+        key = override_key(item)
         if not sep or key not in names:
             raise ValueError(
                 f"{type(config).__name__} option {item!r} is not KEY=VALUE with a known KEY; known: {', '.join(sorted(names))}"
@@ -63,12 +68,11 @@ def model_config_from_args(args: argparse.Namespace) -> PolarisConfig:
     return apply_overrides(config, args.model_option)
 
 
-def training_options_from_args(args: argparse.Namespace) -> Dict[str, Any]:
-    """The explicitly given `--model-option`s that change training only (`TRAINING_FIELDS`): they apply to a
-    checkpoint's network config under `--init-weights` too."""
-    given = {item.partition("=")[0].strip().replace("-", "_") for item in args.model_option}
-    config = model_config_from_args(args)
-    return {name: getattr(config, name) for name in TRAINING_FIELDS if name in given}
+def training_options(model: PolarisConfig, model_options: Sequence[str]) -> Dict[str, Any]:
+    """The explicitly given `--model-option`s that change training only (`TRAINING_FIELDS`), with their
+    values in `model`: they apply to a checkpoint's network config under `--init-weights` too."""
+    given = {override_key(item) for item in model_options}
+    return {name: getattr(model, name) for name in TRAINING_FIELDS if name in given}
 
 
 def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -131,8 +135,9 @@ def run_train(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     from polaris_planner.training.train import TrainRunConfig, train
 
+    model = model_config_from_args(args)
     config = TrainRunConfig(
-        data_dir=args.data, out_dir=args.out, cache_dir=args.cache, model=model_config_from_args(args),
+        data_dir=args.data, out_dir=args.out, cache_dir=args.cache, model=model,
         features=apply_overrides(FeatureConfig(), args.feature_option),
         sampling=SamplingConfig(stride=args.sample_stride),
         augmentation=AugmentationConfig(perturb_probability=args.perturb_prob,
@@ -141,7 +146,7 @@ def _train(args: argparse.Namespace) -> int:
         weight_decay=args.weight_decay, val_fraction=args.val_fraction, seed=args.seed, max_time_s=args.max_time,
         max_steps=args.max_steps, threads=args.threads, loader_workers=args.workers, cache_workers=args.cache_workers,
         resume=args.resume, init_weights=args.init_weights, progress=not args.no_progress, export_half=args.export_half,
-        training_options=training_options_from_args(args),
+        training_options=training_options(model, args.model_option),
     )
     result = train(config)
     summary = {

@@ -153,6 +153,13 @@ def test_planner_pickles_and_reloads_its_network_lazily(checkpoint):
     assert clone._model is None  # nothing loaded until it is used
     clone.initialize(initialization(TinyMap()))
     np.testing.assert_allclose(_is_plan(_run(clone, drive, steps=1)[0], drive, 21), expected, atol=1e-6)
+    # a planner pickled before the retain_freed_memory switch existed still unpickles
+    arguments = dict(planner.__getstate__()["arguments"])
+    del arguments["retain_freed_memory"]
+    state = {"arguments": arguments}
+    older = PolarisPlanner.__new__(PolarisPlanner)
+    older.__setstate__(state)
+    assert older.retain_freed_memory is True and older.checkpoint_path == planner.checkpoint_path
 
 
 def test_planners_share_one_network_per_checkpoint_file(checkpoint, tmp_path):

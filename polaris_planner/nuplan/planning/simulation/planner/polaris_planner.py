@@ -138,7 +138,8 @@ class PolarisPlanner(AbstractPlanner):
         self.checkpoint_path = Path(path) if path else DEFAULT_CHECKPOINT
         self.device = resolve_device(arguments["device"])
         self.torch_threads = arguments["torch_threads"]
-        self.retain_freed_memory = arguments["retain_freed_memory"]
+        # Absent from planners pickled (into simulation logs) before the switch existed.
+        self.retain_freed_memory = arguments.get("retain_freed_memory", True)
         self.conversion = ConversionConfig(**arguments["conversion"])
         self.nuplan_config = NuplanFeatureConfig(map_refresh_distance=arguments["map_refresh_distance"])
         self._model: Optional[torch.nn.Module] = None
