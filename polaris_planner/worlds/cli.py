@@ -2,7 +2,8 @@
 
 Workers generate and write their own files (only a file name travels back), so the rate scales with
 cores; file names depend only on the stream position, the type and the token, so the same command
-always writes the same files whatever the number of workers.
+always writes the same files whatever the number of workers, and `--skip-existing` can finish a
+stream that stopped part-way without regenerating what is already on disk.
 """
 
 from __future__ import annotations
@@ -14,13 +15,19 @@ import os
 import time
 from multiprocessing import get_context
 from pathlib import Path
-from typing import List, Tuple
+from typing import Iterable, List, Optional, Tuple
 
 from tqdm import tqdm
 
 from polaris_planner.scene.storage import SCENARIO_SUFFIX, save_scenario
 from polaris_planner.worlds.config import PerceptionConfig, WorldConfig
-from polaris_planner.worlds.generator import generate_scenario, scenario_jobs, scenario_token, supported_types
+from polaris_planner.worlds.generator import (
+    GenerationError,
+    generate_scenario,
+    scenario_jobs,
+    scenario_token,
+    supported_types,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -43,6 +50,8 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     parser.add_argument("--types", nargs="+", choices=supported_types(), default=None, metavar="TYPE",
                         help="scenario types to cycle through (default: all 14)")
     parser.add_argument("--workers", type=int, default=1, help="worker processes")
+    parser.add_argument("--skip-existing", action="store_true",
+                        help="keep files of this stream already in --out (same names) and generate only the rest")
     parser.add_argument("--track-noise", type=float, default=0.0,
                         help="std of box-centre noise on logged tracks in metres (heading and speed noise scale with it)")
     parser.add_argument("--track-dropout", type=float, default=0.0,
@@ -74,12 +83,25 @@ def file_name(index: int, scenario_type: str, seed: int) -> str:
     return f"{index:06d}-{scenario_type}-{scenario_token(scenario_type, seed)}{SCENARIO_SUFFIX}"
 
 
-def _write(job: Job) -> str:
+def _write(job: Job) -> Optional[str]:
+    """Generate and save one scenario; returns why it failed (None on success) so one bad seed does
+    not stop the stream."""
     index, scenario_type, seed, config, out = job
-    scenario = generate_scenario(scenario_type, seed, config)
-    path = Path(out) / file_name(index, scenario_type, seed)
-    save_scenario(scenario, path)
-    return path.name
+    try:
+        scenario = generate_scenario(scenario_type, seed, config)
+    except (GenerationError, ValueError) as error:
+        return f"scenario {index} of the stream ({scenario_type}, seed {seed}): {type(error).__name__}: {error}"
+    save_scenario(scenario, Path(out) / file_name(index, scenario_type, seed))
+    return None
+
+
+def _collect_failures(results: Iterable[Optional[str]], bar: tqdm) -> List[str]:
+    failures = []
+    for failure in results:
+        bar.update()
+        if failure is not None:
+            failures.append(failure)
+    return failures
 
 
 def run_generate(args: argparse.Namespace) -> int:
@@ -91,18 +113,29 @@ def run_generate(args: argparse.Namespace) -> int:
         (index, scenario_type, seed, config, str(args.out))
         for index, (scenario_type, seed) in enumerate(scenario_jobs(args.num, args.seed, args.types))
     ]
+    if args.skip_existing:
+        present = {path.name for path in args.out.iterdir()}
+        jobs = [job for job in jobs if file_name(*job[:3]) not in present]
+        logger.info("%d of %d scenarios already in %s, generating %d", args.num - len(jobs), args.num, args.out, len(jobs))
+        if not jobs:
+            print(f"all {args.num} scenarios already in {args.out}")
+            return 0
     workers = min(args.workers, len(jobs))
     start = time.perf_counter()
     with tqdm(total=len(jobs), unit="scenario", desc="generate") as bar:
         if workers == 1:
-            for job in jobs:
-                _write(job)
-                bar.update()
+            failures = _collect_failures(map(_write, jobs), bar)
         else:
             with get_context("spawn").Pool(workers) as pool:
-                for _ in pool.imap_unordered(_write, jobs, chunksize=1):
-                    bar.update()
+                failures = _collect_failures(pool.imap_unordered(_write, jobs, chunksize=1), bar)
     elapsed = time.perf_counter() - start
+    for failure in failures:
+        logger.error("not generated: %s", failure)
+    if failures:
+        logger.error("%d of %d scenarios failed (listed above), the other %d are in %s; after fixing the cause, "
+                     "the same command with --skip-existing writes only the missing ones",
+                     len(failures), len(jobs), len(jobs) - len(failures), args.out)
+        return 1
     rate = len(jobs) / elapsed
     print(
         f"wrote {len(jobs)} scenarios to {args.out} in {elapsed:.1f} s: {rate:.2f} scenarios/s with {workers} "

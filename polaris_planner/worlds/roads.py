@@ -20,6 +20,7 @@ from polaris_planner.worlds.geometry import arc_length, integrate_curvature, off
 from polaris_planner.worlds.mapbuild import MapBuildError, MapBuilder
 
 FINE_SPACING = 0.25  # m, spacing of the geometry the simulation's paths are cut from
+BLOCK_COUNT_TOLERANCE = 1e-6  # share of a roadblock a road may exceed `block_length` by without an extra block
 
 
 @dataclass(frozen=True)
@@ -82,8 +83,12 @@ class Road:
 
 
 def split_points(length: float, block_length: float) -> np.ndarray:
-    """Arc lengths that cut a road into roughly equal roadblocks no longer than `block_length`."""
-    count = max(1, int(np.ceil(length / block_length)))
+    """Arc lengths that cut a road into roughly equal roadblocks no longer than `block_length`.
+
+    A traced reference line's length carries float noise (720 m may come out as 720 + 1e-12 m); that
+    noise must not add a roadblock, or per-block lane counts sized for the requested length mismatch.
+    """
+    count = max(1, int(np.ceil(length / block_length - BLOCK_COUNT_TOLERANCE)))
     return np.linspace(0.0, length, count + 1)
 
 

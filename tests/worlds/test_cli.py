@@ -29,3 +29,32 @@ def test_generate_rejects_bad_arguments(tmp_path):
         main(["generate", "--out", str(tmp_path), "--num", "0"])
     with pytest.raises(SystemExit):
         main(["generate", "--out", str(tmp_path), "--num", "1", "--types", "parking"])
+
+
+def test_a_failing_scenario_is_reported_and_the_rest_written_then_skip_existing_finishes(tmp_path, monkeypatch, caplog):
+    from polaris_planner.worlds import cli as generate_cli
+    from polaris_planner.worlds.generator import GenerationError, generate_scenario
+
+    def flaky(scenario_type, seed, config=None):
+        if scenario_type == "low_magnitude_speed":
+            raise GenerationError("no valid scenario (simulated)")
+        return generate_scenario(scenario_type, seed, config)
+
+    out = tmp_path / "worlds"
+    args = ["generate", "--out", str(out), "--num", "3", "--seed", "3", "--types", "high_lateral_acceleration",
+            "low_magnitude_speed"]
+    monkeypatch.setattr(generate_cli, "generate_scenario", flaky)
+    assert main(args) == 1
+    assert [f.name[:6] for f in sorted(out.glob("*.polaris.npz"))] == ["000000", "000002"]
+    assert "scenario 1 of the stream (low_magnitude_speed" in caplog.text and "--skip-existing" in caplog.text
+
+    monkeypatch.setattr(generate_cli, "generate_scenario", generate_scenario)
+    kept = {f.name: f.stat().st_mtime_ns for f in out.glob("*.polaris.npz")}
+    calls = []
+    monkeypatch.setattr(generate_cli, "generate_scenario", lambda *a, **k: calls.append(a) or generate_scenario(*a, **k))
+    assert main(args + ["--skip-existing"]) == 0
+    assert [a[0] for a in calls] == ["low_magnitude_speed"]
+    files = sorted(out.glob("*.polaris.npz"))
+    assert [f.name[:6] for f in files] == ["000000", "000001", "000002"]
+    assert all(kept[f.name] == f.stat().st_mtime_ns for f in files if f.name in kept)
+    assert main(args + ["--skip-existing"]) == 0 and len(calls) == 1

@@ -127,3 +127,10 @@ def test_configuration_is_frozen_and_replaceable():
     with pytest.raises(dataclasses.FrozenInstanceError):
         config.max_attempts = 3
     assert dataclasses.replace(config, max_attempts=3).max_attempts == 3
+
+
+def test_lane_drop_on_a_road_whose_traced_length_carries_float_noise():
+    # This seed's changing_lane world is a 720 m lane-drop road whose traced length came out a hair
+    # above 720 m; it used to gain a tenth roadblock and fail ("lane counts must have one entry per roadblock").
+    scenario = generate_scenario("changing_lane", 1919402247)
+    assert check_scenario(scenario) == []

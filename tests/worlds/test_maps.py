@@ -7,7 +7,7 @@ import pytest
 import shapely
 from shapely.geometry import Polygon
 
-from polaris_planner.worlds.roads import Bend
+from polaris_planner.worlds.roads import Bend, split_points
 from polaris_planner.worlds.topologies import (
     IntersectionParams,
     MergeParams,
@@ -107,3 +107,11 @@ def test_lane_drop_ends_the_outer_lane():
     dropped = blocks[1][-1]
     assert topo.world.lanes[dropped].successors == []
     assert all(topo.world.lanes[lane].successors for lane in blocks[1][:-1])
+
+
+def test_float_noise_in_a_road_length_adds_no_roadblock():
+    # A traced 720 m reference line can measure 720 + 1e-12 m; per-block lane counts sized for 9 blocks
+    # of 80 m must still fit (seed 1919402247 of changing_lane failed this way).
+    assert len(split_points(720.0 + 1e-9, 80.0)) - 1 == 9
+    assert len(split_points(720.5, 80.0)) - 1 == 10
+    assert np.diff(split_points(720.5, 80.0)).max() <= 80.0
