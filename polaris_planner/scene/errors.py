@@ -20,3 +20,7 @@ class ScenarioFormatError(ValueError):
             text += f"; ... and {len(self.problems) - len(listed)} more"
         prefix = f"invalid scenario {source}" if source else "invalid scenario"
         super().__init__(f"{prefix}: {text}")
+
+    def __reduce__(self):
+        # Rebuilt from its fields, not from the formatted message (worker processes send errors back pickled).
+        return type(self), (self.problems, self.source)

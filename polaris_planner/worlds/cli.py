@@ -88,10 +88,9 @@ def _write(job: Job) -> Optional[str]:
     not stop the stream."""
     index, scenario_type, seed, config, out = job
     try:
-        scenario = generate_scenario(scenario_type, seed, config)
-    except (GenerationError, ValueError) as error:
+        save_scenario(generate_scenario(scenario_type, seed, config), Path(out) / file_name(index, scenario_type, seed))
+    except (GenerationError, ValueError) as error:  # ScenarioFormatError included: a world the format rejects
         return f"scenario {index} of the stream ({scenario_type}, seed {seed}): {type(error).__name__}: {error}"
-    save_scenario(scenario, Path(out) / file_name(index, scenario_type, seed))
     return None
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from shapely.geometry import LineString, MultiPoint, Polygon
 
 from polaris_planner.worlds.geometry import arc_length, left_normal, quintic_bezier, unit, wrap_angle
-from polaris_planner.worlds.mapbuild import MapBuildError, MapBuilder
+from polaris_planner.worlds.mapbuild import MapBuildError, MapBuilder, open_exterior_ring
 from polaris_planner.worlds.roads import FINE_SPACING, Road, add_road, straight_line
 
 TURN_HANDLE = 0.3  # Bezier handle per metre of tangent-to-corner distance: lowest peak curvature rate
@@ -212,8 +212,7 @@ def _add_crosswalks(
 def _connector_hull(builder: MapBuilder, junction: Intersection) -> np.ndarray:
     points = [builder.lanes[c].left_boundary for ids in junction.connectors.values() for c in ids]
     points += [builder.lanes[c].right_boundary for ids in junction.connectors.values() for c in ids]
-    hull = MultiPoint(np.concatenate(points)).convex_hull
-    return np.asarray(hull.exterior.coords)[:-1]
+    return open_exterior_ring(MultiPoint(np.concatenate(points)).convex_hull)
 
 
 def add_zebra_crossing(builder: MapBuilder, road: Road, distance: float, width: float, stop_gap: float) -> Crossing:

@@ -21,6 +21,18 @@ from polaris_planner.worlds.geometry import offset_polyline, polygon_ring, resam
 
 SLIVER = 0.02  # m: gaps this narrow between map polygons count as closed
 OUTLINE_SPACING = 1.0  # m between the points of area outlines (the lanes' fine geometry is 4x denser)
+REPEATED_VERTEX_TOLERANCE = 1e-6  # m: outline vertices closer than this are one vertex
+
+
+def open_exterior_ring(polygon: Polygon) -> np.ndarray:
+    """(N, 2) exterior of a polygon, stored open (the format's convention), without repeated vertices.
+
+    A union can leave two vertices a rounding error apart, the first and the one before the closing
+    point among them; once the world is moved to global coordinates they become equal, which is a
+    zero-length edge and, at the seam, an open ring that looks closed.
+    """
+    ring = shapely.remove_repeated_points(polygon.exterior, tolerance=REPEATED_VERTEX_TOLERANCE)
+    return np.asarray(ring.coords)[:-1]
 
 
 class MapBuildError(ValueError):
@@ -211,8 +223,7 @@ class MapBuilder:
         for part in parts:
             if len(part.interiors) > 0:
                 raise MapBuildError("drivable area has a hole, which the schema's exterior rings cannot hold")
-            ring = np.asarray(part.exterior.coords)[:-1]
-            drivable.append(PolygonArea(self.new_id(), ring))
+            drivable.append(PolygonArea(self.new_id(), open_exterior_ring(part)))
         return WorldMap(
             lanes=self.lanes,
             roadblocks=self.blocks,
@@ -232,5 +243,4 @@ class MapBuilder:
             # Lanes are listed left to right and share boundaries: the outer boundaries enclose the block.
             return polygon_ring(resample(lanes[0].left_boundary, OUTLINE_SPACING), resample(lanes[-1].right_boundary, OUTLINE_SPACING))
         union = shapely.union_all([self.lane_polygon(i) for i in block.lane_ids])
-        hull = union if union.geom_type == "Polygon" else union.convex_hull
-        return np.asarray(hull.exterior.coords)[:-1]
+        return open_exterior_ring(union if union.geom_type == "Polygon" else union.convex_hull)

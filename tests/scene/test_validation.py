@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import pickle
 import numpy as np
 import pytest
 
@@ -116,3 +117,10 @@ def test_all_problems_of_a_stage_are_reported_together(base):
 def test_not_a_scenario_is_named():
     with pytest.raises(ScenarioFormatError, match="expected a Scenario, got dict"):
         validate_scenario({})
+
+
+def test_format_error_survives_pickling_with_its_problems():
+    # Worker processes (generate, cache building) send errors back pickled.
+    error = ScenarioFormatError(["lane '3'.centerline: NaN", "route: empty"], source="x.polaris.npz")
+    copy = pickle.loads(pickle.dumps(error))
+    assert copy.problems == error.problems and copy.source == error.source and str(copy) == str(error)

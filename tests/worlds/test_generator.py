@@ -134,3 +134,11 @@ def test_lane_drop_on_a_road_whose_traced_length_carries_float_noise():
     # above 720 m; it used to gain a tenth roadblock and fail ("lane counts must have one entry per roadblock").
     scenario = generate_scenario("changing_lane", 1919402247)
     assert check_scenario(scenario) == []
+
+
+def test_a_drivable_area_whose_outline_closes_on_a_rounding_error_saves(tmp_path):
+    # This seed's drivable-area union left two vertices 1e-12 m apart at the ring's seam; in global
+    # coordinates they became equal and the file format rejected the ring as closed.
+    scenario = generate_scenario("changing_lane", 278103387)
+    save_scenario(scenario, tmp_path / "s.polaris.npz")
+    assert check_scenario(load_scenario(tmp_path / "s.polaris.npz")) == []

@@ -7,6 +7,7 @@ import pytest
 import shapely
 from shapely.geometry import Polygon
 
+from polaris_planner.worlds.mapbuild import open_exterior_ring
 from polaris_planner.worlds.roads import Bend, split_points
 from polaris_planner.worlds.topologies import (
     IntersectionParams,
@@ -115,3 +116,12 @@ def test_float_noise_in_a_road_length_adds_no_roadblock():
     assert len(split_points(720.0 + 1e-9, 80.0)) - 1 == 9
     assert len(split_points(720.5, 80.0)) - 1 == 10
     assert np.diff(split_points(720.5, 80.0)).max() <= 80.0
+
+
+def test_exterior_rings_are_stored_open_even_when_a_union_repeats_the_first_vertex():
+    square = Polygon([(0, 0), (1, 0), (1, 0), (1, 1), (0, 1), (0, 0), (0, 0)])
+    assert open_exterior_ring(square).tolist() == [[0, 0], [1, 0], [1, 1], [0, 1]]
+    # A rounding error apart in the local frame, equal once moved to global coordinates (~75 km).
+    nearly = Polygon([(0, 0), (1, 0), (1, 1), (0, 1), (1e-12, 0)])
+    ring = open_exterior_ring(nearly) + np.array([74887.94988432, 63073.4583137])
+    assert len(ring) == 4 and not np.array_equal(ring[0], ring[-1])
