@@ -1,7 +1,7 @@
 """`polaris-planner generate`: procedural scenarios to a folder of scenario files, in parallel.
 
-Workers generate and write their own files (only a file name travels back), so the rate scales with
-cores; file names depend only on the stream position, the type and the token, so the same command
+Workers generate and write their own files (only a failure message, if any, travels back), so the rate
+scales with cores; file names depend only on the stream position, the type and the token, so the same command
 always writes the same files whatever the number of workers, and `--skip-existing` can finish a
 stream that stopped part-way without regenerating what is already on disk.
 """
