@@ -7,6 +7,8 @@ import pytest
 from polaris_planner.cli import main
 from polaris_planner.scene import load_scenario
 from polaris_planner.worlds import check_scenario
+from polaris_planner.worlds import cli as generate_cli
+from polaris_planner.worlds.generator import GenerationError, generate_scenario
 
 
 def test_generate_two_scenarios_with_two_workers(tmp_path, capsys):
@@ -32,9 +34,6 @@ def test_generate_rejects_bad_arguments(tmp_path):
 
 
 def test_a_failing_scenario_is_reported_and_the_rest_written_then_skip_existing_finishes(tmp_path, monkeypatch, caplog):
-    from polaris_planner.worlds import cli as generate_cli
-    from polaris_planner.worlds.generator import GenerationError, generate_scenario
-
     def flaky(scenario_type, seed, config=None):
         if scenario_type == "low_magnitude_speed":
             raise GenerationError("no valid scenario (simulated)")
@@ -48,7 +47,6 @@ def test_a_failing_scenario_is_reported_and_the_rest_written_then_skip_existing_
     assert [f.name[:6] for f in sorted(out.glob("*.polaris.npz"))] == ["000000", "000002"]
     assert "scenario 1 of the stream (low_magnitude_speed" in caplog.text and "--skip-existing" in caplog.text
 
-    monkeypatch.setattr(generate_cli, "generate_scenario", generate_scenario)
     kept = {f.name: f.stat().st_mtime_ns for f in out.glob("*.polaris.npz")}
     calls = []
     monkeypatch.setattr(generate_cli, "generate_scenario", lambda *a, **k: calls.append(a) or generate_scenario(*a, **k))
