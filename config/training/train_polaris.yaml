@@ -26,5 +26,6 @@ polaris_training:
   weight_decay: 1.0e-2    # paper
   min_lr_ratio: 0.0
   grad_clip_norm: 5.0
+  trainable: []           # network parts to train, the rest frozen (e.g. [decoder, refinements, agent_head]); []: all
   export_half: false      # store polaris.pt in float16
   trained_on: null        # note recorded in the checkpoint (default: procedural worlds)

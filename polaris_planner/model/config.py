@@ -28,6 +28,9 @@ _CHOICES: Dict[str, tuple] = {
 # output: a run that starts from a checkpoint's weights may set them anew.
 TRAINING_FIELDS = ("dropout", "drop_path", "label_smoothing", "loss_coordinates")
 
+# The network's top-level parts in forward order (`Polaris`'s children): the units a run may train alone.
+NETWORK_PARTS = ("agent_encoder", "map_encoder", "scene_encoder", "decoder", "refinements", "agent_head")
+
 
 @dataclass
 class PolarisConfig:

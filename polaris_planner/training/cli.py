@@ -13,7 +13,7 @@ from typing import Any, Dict, List, Sequence, TypeVar
 
 from polaris_planner.features.cache import SamplingConfig
 from polaris_planner.features.config import AugmentationConfig, FeatureConfig
-from polaris_planner.model.config import TRAINING_FIELDS, PolarisConfig
+from polaris_planner.model.config import NETWORK_PARTS, TRAINING_FIELDS, PolarisConfig
 
 logger = logging.getLogger(__name__)
 
@@ -110,6 +110,11 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                         help="set any PolarisConfig field, e.g. refinement_stages=0 or attention=vanilla")
     parser.add_argument("--feature-option", action="append", default=[], metavar="KEY=VALUE",
                         help="set any FeatureConfig field, e.g. max_agents=16")
+    parser.add_argument("--trainable", nargs="+", default=[], choices=NETWORK_PARTS, metavar="PART",
+                        help="train only these parts of the network and freeze the rest, e.g. 'decoder "
+                             "refinements agent_head' to fine-tune the heads on a trained scene encoder (a step "
+                             "then skips the encoder's backward pass); one of: " + ", ".join(NETWORK_PARTS)
+                             + "; default: all. A resumed run keeps its checkpoint's choice")
     parser.add_argument("--perturb-prob", type=float, default=0.0, help="copycat counter-measure: ego state perturbation")
     parser.add_argument("--history-dropout", type=float, default=0.0, help="copycat counter-measure: hide the ego's past")
     parser.add_argument("--export-half", action="store_true", help="store the exported polaris.pt in float16")
@@ -146,7 +151,7 @@ def _train(args: argparse.Namespace) -> int:
         weight_decay=args.weight_decay, val_fraction=args.val_fraction, seed=args.seed, max_time_s=args.max_time,
         max_steps=args.max_steps, threads=args.threads, loader_workers=args.workers, cache_workers=args.cache_workers,
         resume=args.resume, init_weights=args.init_weights, progress=not args.no_progress, export_half=args.export_half,
-        training_options=training_options(model, args.model_option),
+        training_options=training_options(model, args.model_option), trainable=tuple(args.trainable),
     )
     result = train(config)
     summary = {

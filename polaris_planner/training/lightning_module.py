@@ -23,7 +23,13 @@ from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.outputs import PolarisOutput
 from polaris_planner.model.polaris import Polaris
 from polaris_planner.training.objective import PolarisObjective
-from polaris_planner.training.optim import OptimConfig, build_optimizer, build_scheduler, clip_gradients
+from polaris_planner.training.optim import (
+    OptimConfig,
+    build_optimizer,
+    build_scheduler,
+    clip_gradients,
+    restrict_trainable,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -31,7 +37,8 @@ OPTIM_CONFIG_KEY = "optim_config"
 
 
 class PolarisLightningModule(pl.LightningModule):
-    """Trains `Polaris(model_config)`; logs every objective term ("train/...", "val/...") and the
+    """Trains `Polaris(model_config)`, or `model` when given (a network built from `model_config`, e.g. the
+    devkit wrapper's), only its `optim_config.trainable` parts if named; logs every objective term ("train/...", "val/...") and the
     validation ego metrics of the last stage (val/minADE1, val/minFDE1, val/minADE6, val/minFDE6,
     val/MR6, val/brier_minFDE6).
 
@@ -45,6 +52,7 @@ class PolarisLightningModule(pl.LightningModule):
         optim_config: OptimConfig,
         metadata: Optional[Mapping[str, Any]] = None,
         metric_config: ForecastMetricConfig = ForecastMetricConfig(),
+        model: Optional[Polaris] = None,
     ) -> None:
         super().__init__()
         if feature_config.history_length != model_config.history_steps:
@@ -57,12 +65,15 @@ class PolarisLightningModule(pl.LightningModule):
                 f"feature config yields {feature_config.future_steps} future steps, the network predicts "
                 f"{model_config.future_steps}"
             )
+        if model is not None and model.config != model_config:
+            raise ValueError("the given network was built from another PolarisConfig than model_config")
         self.model_config = model_config
         self.feature_config = feature_config
         self.optim_config = optim_config
         self.metric_config = metric_config
         self.metadata: Dict[str, Any] = dict(metadata or {})
-        self.model = Polaris(model_config)
+        self.model = model if model is not None else Polaris(model_config)
+        restrict_trainable(self.model, optim_config.trainable)
         self.objective = PolarisObjective(model_config)
 
     # ---------------------------------------------------------------------------------------- steps

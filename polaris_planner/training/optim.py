@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Iterable, List, Tuple
+from typing import Iterable, List, Sequence, Tuple
 
 import torch
 import torch.nn as nn
@@ -30,6 +30,10 @@ class OptimConfig:
     total_steps: int = 100_000
     min_lr_ratio: float = 0.0  # final lr as a fraction of lr
     grad_clip_norm: float = 5.0
+    # Top-level parts of the network to train (e.g. ("decoder", "refinements", "agent_head")); the rest
+    # stays frozen. Empty: train everything. Fine-tuning the heads on a trained scene encoder skips the
+    # encoder's backward pass, the bulk of a step's cost.
+    trainable: Tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.lr <= 0:
@@ -44,6 +48,7 @@ class OptimConfig:
             raise ValueError(f"min_lr_ratio must be in [0, 1], got {self.min_lr_ratio}")
         if self.grad_clip_norm <= 0:
             raise ValueError(f"grad_clip_norm must be > 0, got {self.grad_clip_norm}")
+        self.trainable = tuple(self.trainable)
 
     @classmethod
     def from_epochs(cls, epochs: int, warmup_epochs: int, steps_per_epoch: int, **kwargs) -> "OptimConfig":
@@ -60,6 +65,22 @@ def lr_factor(step: int, config: OptimConfig) -> float:
     progress = min((step - config.warmup_steps) / decay_steps, 1.0)
     cosine = 0.5 * (1.0 + math.cos(math.pi * progress))
     return config.min_lr_ratio + (1.0 - config.min_lr_ratio) * cosine
+
+
+def restrict_trainable(model: nn.Module, trainable: Sequence[str]) -> None:
+    """Freeze every top-level child of `model` not named in `trainable` (empty: leave all trainable)."""
+    if not trainable:
+        return
+    children = [name for name, _ in model.named_children()]
+    unknown = sorted(set(trainable) - set(children))
+    if unknown:
+        raise ValueError(f"unknown trainable part(s) {', '.join(unknown)}; the network has {', '.join(children)}")
+    direct = [name for name, _ in model.named_parameters(recurse=False)]
+    if direct:
+        raise ValueError(f"{type(model).__name__} has parameters outside its parts ({', '.join(direct)}): "
+                         "they cannot be frozen by part")
+    for name, child in model.named_children():
+        child.requires_grad_(name in trainable)
 
 
 def parameter_groups(model: nn.Module, weight_decay: float) -> List[dict]:

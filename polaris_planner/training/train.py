@@ -15,7 +15,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import pytorch_lightning as pl
 import torch
@@ -68,6 +68,7 @@ class TrainRunConfig:
     # With init_weights: values for the checkpoint's TRAINING_FIELDS (e.g. {"dropout": 0.0}), which do not
     # change the parameters; every other network field comes from the checkpoint.
     training_options: Dict[str, Any] = field(default_factory=dict)
+    trainable: Tuple[str, ...] = ()  # top-level network parts to train, the rest frozen; empty: all
     progress: bool = True
     export_half: bool = False
 
@@ -130,7 +131,7 @@ def prepare_data(config: TrainRunConfig, features: FeatureConfig) -> tuple[Subse
 def new_module(config: TrainRunConfig, steps_per_epoch: int) -> PolarisLightningModule:
     """A fresh module whose schedule spans `config.epochs` of `steps_per_epoch` steps."""
     optim = OptimConfig.from_epochs(config.epochs, config.warmup_epochs, steps_per_epoch, lr=config.lr,
-                                    weight_decay=config.weight_decay)
+                                    weight_decay=config.weight_decay, trainable=config.trainable)
     metadata = {
         "trained_on": DEFAULT_TRAINING_DATA_NOTE,
         "data_dir": str(config.data_dir),
@@ -188,6 +189,11 @@ def train(config: TrainRunConfig) -> TrainResult:
         logger.warning("the resumed schedule spans %d steps, --epochs %d gives %d: the learning rate follows the "
                        "checkpoint's schedule", module.optim_config.total_steps, config.epochs,
                        config.epochs * steps_per_epoch)
+    if module.optim_config.trainable:
+        trained = sum(p.numel() for p in module.model.parameters() if p.requires_grad)
+        total = sum(p.numel() for p in module.model.parameters())
+        logger.info("training only %s (%d of %d parameters); the rest of the network is frozen",
+                    ", ".join(module.optim_config.trainable), trained, total)
     loader_args: Dict[str, Any] = dict(batch_size=config.batch_size, collate_fn=collate, num_workers=config.loader_workers,
                                        persistent_workers=config.loader_workers > 0)
     train_loader = DataLoader(train_set, shuffle=True, drop_last=len(train_set) > config.batch_size, **loader_args)

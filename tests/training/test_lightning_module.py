@@ -88,3 +88,19 @@ def test_configs_must_agree():
 def test_other_batch_types_are_rejected_with_a_hint():
     with pytest.raises(TypeError, match="override polaris_batch"):
         _module().training_step({"features": 1}, 0)
+
+
+def test_training_only_some_parts_leaves_the_rest_unchanged_and_survives_resume(tmp_path):
+    samples = handful(4)
+    module = _module(trainable=("refinements",))
+    before = {name: p.detach().clone() for name, p in module.model.named_parameters()}
+    trainer = _trainer(tmp_path, max_steps=3, limit_val_batches=0)
+    trainer.fit(module, _loader(samples))
+    moved = {name for name, p in module.model.named_parameters() if not torch.equal(p, before[name])}
+    assert moved and all(name.startswith("refinements.") for name in moved)
+    path = tmp_path / "partial.ckpt"
+    trainer.save_checkpoint(path)
+    resumed = PolarisLightningModule.from_training_checkpoint(str(path))
+    assert resumed.optim_config.trainable == ("refinements",)
+    assert {n for n, p in resumed.model.named_parameters() if p.requires_grad} == {
+        n for n, p in module.model.named_parameters() if n.startswith("refinements.")}

@@ -6,6 +6,7 @@ import pytest
 import torch
 import torch.nn as nn
 
+from polaris_planner.model.config import NETWORK_PARTS
 from polaris_planner.model.polaris import Polaris
 from polaris_planner.training.optim import (
     OptimConfig,
@@ -14,6 +15,7 @@ from polaris_planner.training.optim import (
     clip_gradients,
     lr_factor,
     parameter_groups,
+    restrict_trainable,
 )
 from tests.model.synthetic import tiny_config
 
@@ -70,3 +72,21 @@ def test_clip_gradients():
     assert norm == pytest.approx(100.0 * math.sqrt(12), rel=1e-5)
     total = torch.sqrt(sum(p.grad.square().sum() for p in layer.parameters()))
     assert total == pytest.approx(5.0, rel=1e-4)
+
+
+def test_network_parts_name_every_child_of_the_network():
+    assert tuple(name for name, _ in Polaris(tiny_config()).named_children()) == NETWORK_PARTS
+
+
+def test_restrict_trainable_freezes_the_other_parts_and_keeps_them_out_of_the_optimiser():
+    model = Polaris(tiny_config())
+    restrict_trainable(model, ())
+    assert all(p.requires_grad for p in model.parameters())
+    restrict_trainable(model, ("decoder", "refinements"))
+    for name, param in model.named_parameters():
+        assert param.requires_grad == name.startswith(("decoder.", "refinements.")), name
+    grouped = {id(p) for group in parameter_groups(model, 0.01) for p in group["params"]}
+    assert grouped == {id(p) for p in model.parameters() if p.requires_grad}
+    with pytest.raises(ValueError, match="unknown trainable part.*encoder.*the network has agent_encoder"):
+        restrict_trainable(model, ("encoder",))
+    assert OptimConfig(trainable=["decoder"]).trainable == ("decoder",)

@@ -133,3 +133,22 @@ def test_resume_and_init_weights_exclude_each_other(tmp_path, capsys):
     with pytest.raises(SystemExit):
         _parse(["train", "--data", "d", "--resume", "last", "--init-weights", "w.pt"])
     assert "not allowed with argument" in capsys.readouterr().err
+
+
+def test_trainable_fine_tunes_the_named_parts_of_a_checkpoint_only(tmp_path, capsys, caplog):
+    data = tmp_path / "data"
+    write_scenarios(data, 2)
+    common = ["train", "--data", str(data), "--batch-size", "4", "--val-fraction", "0.5", "--no-progress", "--json",
+              "--warmup-epochs", "0", "--epochs", "1", "--max-steps", "2", "--cache", str(tmp_path / "cache")]
+    options = [arg for option in TINY_OPTIONS for arg in ("--model-option", option)]
+    first = _train(common + ["--out", str(tmp_path / "first")] + options, capsys)
+    with caplog.at_level(logging.INFO, logger="polaris_planner.training.train"):
+        tuned = _train(common + ["--out", str(tmp_path / "tuned"), "--init-weights", first["exported"],
+                                 "--trainable", "decoder", "refinements"], capsys)
+    assert "training only decoder, refinements" in caplog.text
+    initial, continued = load_checkpoint(first["exported"]).state_dict, load_checkpoint(tuned["exported"]).state_dict
+    moved = {key for key in initial if not torch.equal(initial[key], continued[key])}
+    assert moved and all(key.startswith(("decoder.", "refinements.")) for key in moved)
+    with pytest.raises(SystemExit):
+        _parse(["train", "--data", "d", "--trainable", "encoder"])
+    assert "invalid choice: 'encoder'" in capsys.readouterr().err

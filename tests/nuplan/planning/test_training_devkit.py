@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import List
 
 import pytest
+import torch
 
 from tests.nuplan.conftest import DEVKIT_REASON
 
@@ -104,6 +105,14 @@ def test_training_from_a_partly_damaged_cache_reports_it_and_the_planner_runs_th
     planner.initialize(initialization(TinyMap()))
     trajectory = planner.compute_trajectory(Drive().planner_input(21))
     assert len(trajectory.get_sampled_trajectory()) == 81 and planner.fallback_count == 0
+
+
+def test_trainable_parts_reach_the_lightning_module(cache, scenario_dir):
+    path, _ = cache
+    exported = _run(_overrides(scenario_dir, path, "py_func=train", "cache.use_cache_without_dataset=true",
+                               "polaris_training.trainable=[decoder,refinements]"))
+    recorded = torch.load(exported.parent / "checkpoints" / "last.ckpt", weights_only=True)["optim_config"]
+    assert recorded["fields"]["trainable"] == ["decoder", "refinements"]
 
 
 def test_unsupported_py_func_is_named(cache, scenario_dir):

@@ -90,6 +90,10 @@ def test_devkit_module_trains_the_wrappers_network_on_devkit_batches():
     assert torch.isfinite(loss) and loss.requires_grad
     with pytest.raises(TypeError, match="devkit batch"):
         module.polaris_batch(collate([straight_sample(5.0)]))
+    partial = DevkitPolarisModule(wrapper, OptimConfig(warmup_steps=1, total_steps=10, trainable=("refinements",)))
+    assert partial.model is wrapper.polaris
+    assert {n for n, p in wrapper.polaris.named_parameters() if p.requires_grad} == {
+        n for n, _ in wrapper.polaris.named_parameters() if n.startswith("refinements.")}
 
 
 def test_log_fraction_splitter_keeps_logs_whole_and_validation_non_empty():

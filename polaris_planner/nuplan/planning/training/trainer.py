@@ -171,7 +171,7 @@ def build_training_engine(cfg: DictConfig, worker: WorkerPool) -> PolarisTrainin
     optim = OptimConfig.from_epochs(
         int(cfg.lightning.trainer.params.max_epochs), int(settings.warmup_epochs), per_epoch, lr=float(settings.lr),
         weight_decay=float(settings.weight_decay), min_lr_ratio=float(settings.min_lr_ratio),
-        grad_clip_norm=float(settings.grad_clip_norm))
+        grad_clip_norm=float(settings.grad_clip_norm), trainable=tuple(settings.trainable))
     metadata = {"trained_on": settings.get("trained_on") or DEFAULT_TRAINING_DATA_NOTE,
                 "trainer": "nuplan_run_training",
                 "scenario_builder": str(cfg.scenario_builder.get("_target_", "")), "job_name": str(cfg.job_name),

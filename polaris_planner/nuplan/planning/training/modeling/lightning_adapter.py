@@ -50,8 +50,8 @@ class DevkitPolarisModule(PolarisLightningModule):
 
     def __init__(self, wrapper: PolarisModelWrapper, optim_config: OptimConfig,
                  metadata: Optional[Mapping[str, Any]] = None) -> None:
-        super().__init__(wrapper.model_config, wrapper.feature_config, optim_config, metadata=metadata)
-        self.model = wrapper.polaris
+        super().__init__(wrapper.model_config, wrapper.feature_config, optim_config, metadata=metadata,
+                         model=wrapper.polaris)
 
     def polaris_batch(self, batch: Any) -> PolarisBatch:
         try:
