@@ -94,13 +94,19 @@ def test_options_map_onto_the_configs():
         apply_overrides(PolarisConfig.nuplan(), ["coordinates=spherical"])
 
 
-def test_init_weights_starts_a_new_run_from_a_checkpoint(tmp_path, capsys, caplog):
+def _first_run(tmp_path, capsys, batch_size: int, max_steps: int):
+    """A tiny run on two scenarios; returns the shared arguments (without --out) and its JSON summary."""
     data = tmp_path / "data"
     write_scenarios(data, 2)
-    common = ["train", "--data", str(data), "--batch-size", "16", "--val-fraction", "0.5", "--no-progress", "--json",
-              "--warmup-epochs", "0", "--epochs", "1", "--max-steps", "1", "--cache", str(tmp_path / "cache")]
+    common = ["train", "--data", str(data), "--batch-size", str(batch_size), "--val-fraction", "0.5", "--no-progress",
+              "--json", "--warmup-epochs", "0", "--epochs", "1", "--max-steps", str(max_steps),
+              "--cache", str(tmp_path / "cache")]
     options = [arg for option in TINY_OPTIONS for arg in ("--model-option", option)]
-    first = _train(common + ["--out", str(tmp_path / "first")] + options, capsys)
+    return common, _train(common + ["--out", str(tmp_path / "first")] + options, capsys)
+
+
+def test_init_weights_starts_a_new_run_from_a_checkpoint(tmp_path, capsys, caplog):
+    common, first = _first_run(tmp_path, capsys, batch_size=16, max_steps=1)
     # lr 1e-30: AdamW's one step moves no weight measurably, so the new run exports the initial weights;
     # no model options given: the network config must still come from the checkpoint.
     with caplog.at_level(logging.WARNING, logger="polaris_planner.training.train"):
@@ -136,12 +142,7 @@ def test_resume_and_init_weights_exclude_each_other(tmp_path, capsys):
 
 
 def test_trainable_fine_tunes_the_named_parts_of_a_checkpoint_only(tmp_path, capsys, caplog):
-    data = tmp_path / "data"
-    write_scenarios(data, 2)
-    common = ["train", "--data", str(data), "--batch-size", "4", "--val-fraction", "0.5", "--no-progress", "--json",
-              "--warmup-epochs", "0", "--epochs", "1", "--max-steps", "2", "--cache", str(tmp_path / "cache")]
-    options = [arg for option in TINY_OPTIONS for arg in ("--model-option", option)]
-    first = _train(common + ["--out", str(tmp_path / "first")] + options, capsys)
+    common, first = _first_run(tmp_path, capsys, batch_size=4, max_steps=2)
     with caplog.at_level(logging.INFO, logger="polaris_planner.training.train"):
         tuned = _train(common + ["--out", str(tmp_path / "tuned"), "--init-weights", first["exported"],
                                  "--trainable", "decoder", "refinements"], capsys)
