@@ -38,9 +38,9 @@ OPTIM_CONFIG_KEY = "optim_config"
 
 class PolarisLightningModule(pl.LightningModule):
     """Trains `Polaris(model_config)`, or `model` when given (a network built from `model_config`, e.g. the
-    devkit wrapper's), only its `optim_config.trainable` parts if named; logs every objective term ("train/...", "val/...") and the
-    validation ego metrics of the last stage (val/minADE1, val/minFDE1, val/minADE6, val/minFDE6,
-    val/MR6, val/brier_minFDE6).
+    devkit wrapper's), only its `optim_config.trainable` parts if any are named; logs every objective term
+    ("train/...", "val/...") and the validation ego metrics of the last stage (val/minADE1, val/minFDE1,
+    val/minADE6, val/minFDE6, val/MR6, val/brier_minFDE6).
 
     `feature_config` is recorded in checkpoints and only read for `history_length` and `future_steps`,
     so any front door's feature dataclass fits (the Argoverse 2 one too)."""

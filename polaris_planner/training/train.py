@@ -189,6 +189,10 @@ def train(config: TrainRunConfig) -> TrainResult:
         logger.warning("the resumed schedule spans %d steps, --epochs %d gives %d: the learning rate follows the "
                        "checkpoint's schedule", module.optim_config.total_steps, config.epochs,
                        config.epochs * steps_per_epoch)
+    if config.resume is not None and config.trainable and tuple(config.trainable) != module.optim_config.trainable:
+        logger.warning("the resumed run trains %s as its checkpoint records; the given trainable parts (%s) are "
+                       "ignored", ", ".join(module.optim_config.trainable) or "the whole network",
+                       ", ".join(config.trainable))
     if module.optim_config.trainable:
         trained = sum(p.numel() for p in module.model.parameters() if p.requires_grad)
         total = sum(p.numel() for p in module.model.parameters())

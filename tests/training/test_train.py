@@ -150,6 +150,11 @@ def test_trainable_fine_tunes_the_named_parts_of_a_checkpoint_only(tmp_path, cap
     initial, continued = load_checkpoint(first["exported"]).state_dict, load_checkpoint(tuned["exported"]).state_dict
     moved = {key for key in initial if not torch.equal(initial[key], continued[key])}
     assert moved and all(key.startswith(("decoder.", "refinements.")) for key in moved)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="polaris_planner.training.train"):
+        _train(common + ["--out", str(tmp_path / "tuned"), "--resume", "last", "--max-steps", "3",
+                         "--trainable", "agent_head"], capsys)
+    assert "trains decoder, refinements as its checkpoint records; the given trainable parts (agent_head)" in caplog.text
     with pytest.raises(SystemExit):
         _parse(["train", "--data", "d", "--trainable", "encoder"])
     assert "invalid choice: 'encoder'" in capsys.readouterr().err
