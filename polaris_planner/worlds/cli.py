@@ -118,6 +118,8 @@ def run_generate(args: argparse.Namespace) -> int:
         logger.info("%d of %d scenarios already in %s, generating %d", args.num - len(jobs), args.num, args.out, len(jobs))
         if not jobs:
             print(f"all {args.num} scenarios already in {args.out}")
+            if args.json:
+                print(json.dumps({"scenarios": 0, "failed": 0, "failures": [], "already_present": args.num}))
             return 0
     workers = min(args.workers, len(jobs))
     start = time.perf_counter()
@@ -128,18 +130,21 @@ def run_generate(args: argparse.Namespace) -> int:
             with get_context("spawn").Pool(workers) as pool:
                 failures = _collect_failures(pool.imap_unordered(_write, jobs, chunksize=1), bar)
     elapsed = time.perf_counter() - start
+    written = len(jobs) - len(failures)
+    rate = written / elapsed
     for failure in failures:
         logger.error("not generated: %s", failure)
     if failures:
         logger.error("%d of %d scenarios failed (listed above), the other %d are in %s; after fixing the cause, "
                      "the same command with --skip-existing writes only the missing ones",
-                     len(failures), len(jobs), len(jobs) - len(failures), args.out)
-        return 1
-    rate = len(jobs) / elapsed
-    print(
-        f"wrote {len(jobs)} scenarios to {args.out} in {elapsed:.1f} s: {rate:.2f} scenarios/s with {workers} "
-        f"worker(s), {rate / workers:.2f} per worker ({os.cpu_count()} CPUs here)"
-    )
+                     len(failures), len(jobs), written, args.out)
+    else:
+        print(
+            f"wrote {written} scenarios to {args.out} in {elapsed:.1f} s: {rate:.2f} scenarios/s with {workers} "
+            f"worker(s), {rate / workers:.2f} per worker ({os.cpu_count()} CPUs here)"
+        )
     if args.json:
-        print(json.dumps({"scenarios": len(jobs), "seconds": elapsed, "workers": workers, "rate": rate, "rate_per_worker": rate / workers}))
-    return 0
+        print(json.dumps({"scenarios": written, "failed": len(failures), "failures": failures,
+                          "already_present": args.num - len(jobs), "seconds": elapsed, "workers": workers,
+                          "rate": rate, "rate_per_worker": rate / workers}))
+    return 1 if failures else 0

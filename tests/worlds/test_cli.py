@@ -33,7 +33,8 @@ def test_generate_rejects_bad_arguments(tmp_path):
         main(["generate", "--out", str(tmp_path), "--num", "1", "--types", "parking"])
 
 
-def test_a_failing_scenario_is_reported_and_the_rest_written_then_skip_existing_finishes(tmp_path, monkeypatch, caplog):
+def test_a_failing_scenario_is_reported_and_the_rest_written_then_skip_existing_finishes(tmp_path, monkeypatch, caplog,
+                                                                                        capsys):
     def flaky(scenario_type, seed, config=None):
         if scenario_type == "low_magnitude_speed":
             raise GenerationError("no valid scenario (simulated)")
@@ -43,7 +44,9 @@ def test_a_failing_scenario_is_reported_and_the_rest_written_then_skip_existing_
     args = ["generate", "--out", str(out), "--num", "3", "--seed", "3", "--types", "high_lateral_acceleration",
             "low_magnitude_speed"]
     monkeypatch.setattr(generate_cli, "generate_scenario", flaky)
-    assert main(args) == 1
+    assert main(args + ["--json"]) == 1
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["scenarios"] == 2 and report["failed"] == 1 and "low_magnitude_speed" in report["failures"][0]
     assert [f.name[:6] for f in sorted(out.glob("*.polaris.npz"))] == ["000000", "000002"]
     assert "scenario 1 of the stream (low_magnitude_speed" in caplog.text and "--skip-existing" in caplog.text
 
@@ -55,4 +58,7 @@ def test_a_failing_scenario_is_reported_and_the_rest_written_then_skip_existing_
     files = sorted(out.glob("*.polaris.npz"))
     assert [f.name[:6] for f in files] == ["000000", "000001", "000002"]
     assert all(kept[f.name] == f.stat().st_mtime_ns for f in files if f.name in kept)
-    assert main(args + ["--skip-existing"]) == 0 and len(calls) == 1
+    capsys.readouterr()
+    assert main(args + ["--skip-existing", "--json"]) == 0 and len(calls) == 1
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report == {"scenarios": 0, "failed": 0, "failures": [], "already_present": 3}
