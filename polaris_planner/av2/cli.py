@@ -121,6 +121,7 @@ def _preprocess(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from ..training.head_health import LIVE_UNITS_PREFIX
     from .train import Av2TrainConfig, train
 
     config = Av2TrainConfig(
@@ -136,9 +137,12 @@ def _train(args: argparse.Namespace) -> int:
     summary = {"exported": str(result.exported), "last_checkpoint": str(result.last_checkpoint),
                "best_checkpoint": str(result.best_checkpoint) if result.best_checkpoint else None,
                "samples_per_second": result.samples_per_second, "wall_seconds": result.wall_seconds,
-               "metrics": result.metrics}
+               "metrics": result.metrics, "dead_heads": result.dead_heads}
     lines = [f"trained in {result.wall_seconds:.0f} s ({result.samples_per_second:.1f} samples/s); "
-             f"exported {result.exported}"] + [f"  {k} = {v:.4f}" for k, v in sorted(result.metrics.items())]
+             f"exported {result.exported}"]
+    lines += [f"  {k} = {v:.4f}" for k, v in sorted(result.metrics.items()) if not k.startswith(LIVE_UNITS_PREFIX)]
+    if result.dead_heads:
+        lines.append(f"dead output heads (see the warning above): {', '.join(result.dead_heads)}")
     _emit(args, summary, lines)
     return 0
 

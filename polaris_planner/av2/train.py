@@ -20,6 +20,7 @@ import pytorch_lightning as pl
 from ..checkpoints import export_checkpoint
 from ..model.config import PolarisConfig
 from ..training.callbacks import ThroughputMonitor
+from ..training.head_health import HeadActivityMonitor
 from ..training.lightning_module import PolarisLightningModule
 from ..training.optim import OptimConfig
 from ..training.train import CHECKPOINT_DIR, EXPORTED_CHECKPOINT, LAST_CHECKPOINT, resolve_resume
@@ -78,6 +79,7 @@ class Av2TrainResult:
     samples_per_second: float
     wall_seconds: float
     metrics: Dict[str, float]
+    dead_heads: List[str]  # output heads with no live hidden unit at the last validation
 
 
 def train(config: Av2TrainConfig) -> Av2TrainResult:
@@ -101,8 +103,8 @@ def train(config: Av2TrainConfig) -> Av2TrainResult:
         dirpath=checkpoint_dir, filename="best-epoch{epoch:03d}", monitor=BEST_METRIC if data.val_dataset else None,
         mode="min", save_top_k=1, save_last=True, auto_insert_metric_name=False,
     )
-    throughput = ThroughputMonitor()
-    callbacks: List[pl.Callback] = [best, throughput, pl.callbacks.LearningRateMonitor(logging_interval="step")]
+    throughput, heads = ThroughputMonitor(), HeadActivityMonitor()
+    callbacks: List[pl.Callback] = [best, throughput, heads, pl.callbacks.LearningRateMonitor(logging_interval="step")]
     trainer = pl.Trainer(
         accelerator=config.accelerator, devices=config.devices, num_nodes=config.num_nodes, strategy=config.strategy,
         precision=config.precision, max_epochs=config.epochs, max_steps=config.max_steps,
@@ -120,5 +122,5 @@ def train(config: Av2TrainConfig) -> Av2TrainResult:
     exported = export_checkpoint(best_path or last, config.out_dir / EXPORTED_CHECKPOINT, half_precision=False)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
     return Av2TrainResult(best_path, last, exported, throughput.total.samples_per_second,
-                          time.perf_counter() - started, metrics)
+                          time.perf_counter() - started, metrics, heads.dead_heads)
 

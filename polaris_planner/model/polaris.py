@@ -80,6 +80,18 @@ class Polaris(nn.Module):
             agents_cartesian=torch.cat([best.cartesian[:, None], others_xy], dim=1),
         )
 
+    def reseed_refinement_stage(self, stage: int) -> None:
+        """Overwrite refinement stage `stage` (1-based, as in the 'refine2' logs) with a copy of stage
+        `stage - 1`. All stages share one architecture and refine the stage before them, so a live
+        stage is a trained starting point for one whose head has died (training.head_health)."""
+        count = len(self.refinements)
+        if not 2 <= stage <= count:
+            raise ValueError(
+                f"reseeding copies refinement stage k - 1 into stage k, so k must be in 2..{count} for this "
+                f"network's {count} refinement stage(s); got {stage}"
+            )
+        self.refinements[stage - 1].load_state_dict(self.refinements[stage - 2].state_dict())
+
     def _both(self, raw: Tensor) -> tuple[Tensor, Tensor]:
         """Raw head output in the configured coordinates -> (polar, Cartesian)."""
         if self.config.coordinates == "polar":

@@ -115,6 +115,10 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                              "refinements agent_head' to fine-tune the heads on a trained scene encoder (a step "
                              "then skips the encoder's backward pass); one of: " + ", ".join(NETWORK_PARTS)
                              + "; default: all. A resumed run keeps its checkpoint's choice")
+    parser.add_argument("--reseed-stage", type=int, metavar="K",
+                        help="with --init-weights: start refinement stage K (2 or more) as a copy of stage K-1, "
+                             "to replace a stage whose output head has died (the run warns about dead heads "
+                             "after each validation)")
     parser.add_argument("--perturb-prob", type=float, default=0.0, help="copycat counter-measure: ego state perturbation")
     parser.add_argument("--history-dropout", type=float, default=0.0, help="copycat counter-measure: hide the ego's past")
     parser.add_argument("--export-half", action="store_true", help="store the exported polaris.pt in float16")
@@ -138,6 +142,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from polaris_planner.training.head_health import LIVE_UNITS_PREFIX
     from polaris_planner.training.train import TrainRunConfig, train
 
     model = model_config_from_args(args)
@@ -152,6 +157,7 @@ def _train(args: argparse.Namespace) -> int:
         max_steps=args.max_steps, threads=args.threads, loader_workers=args.workers, cache_workers=args.cache_workers,
         resume=args.resume, init_weights=args.init_weights, progress=not args.no_progress, export_half=args.export_half,
         training_options=training_options(model, args.model_option), trainable=tuple(args.trainable),
+        reseed_stage=args.reseed_stage,
     )
     result = train(config)
     summary = {
@@ -165,6 +171,7 @@ def _train(args: argparse.Namespace) -> int:
         "last_checkpoint": str(result.last_checkpoint),
         "exported": str(result.exported),
         "metrics": {k: round(v, 4) for k, v in sorted(result.metrics.items())},
+        "dead_heads": result.dead_heads,
     }
     if args.json:
         print(json.dumps(summary))
@@ -176,6 +183,9 @@ def _train(args: argparse.Namespace) -> int:
             f"checkpoints: best {summary['best_checkpoint']}, last {summary['last_checkpoint']}",
             f"exported: {summary['exported']}",
         ]
-        lines += [f"  {k} = {v}" for k, v in summary["metrics"].items() if not k.startswith("val/agents")]
+        lines += [f"  {k} = {v}" for k, v in summary["metrics"].items()
+                  if not k.startswith(("val/agents", LIVE_UNITS_PREFIX))]
+        if result.dead_heads:
+            lines.append(f"dead output heads (see the warning above): {', '.join(result.dead_heads)}")
         print("\n".join(lines))
     return 0

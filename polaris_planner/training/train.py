@@ -28,6 +28,7 @@ from polaris_planner.features.cache import CachedSampleDataset, SamplingConfig, 
 from polaris_planner.features.config import AugmentationConfig, FeatureConfig
 from polaris_planner.model.config import TRAINING_FIELDS, PolarisConfig
 from polaris_planner.training.callbacks import Throughput, ThroughputMonitor
+from polaris_planner.training.head_health import HeadActivityMonitor
 from polaris_planner.training.lightning_module import PolarisLightningModule
 from polaris_planner.training.optim import OptimConfig
 
@@ -69,6 +70,9 @@ class TrainRunConfig:
     # change the parameters; every other network field comes from the checkpoint.
     training_options: Dict[str, Any] = field(default_factory=dict)
     trainable: Tuple[str, ...] = ()  # top-level network parts to train, the rest frozen; empty: all
+    # With init_weights: overwrite this refinement stage (1-based) with the one before it, e.g. 2 to
+    # replace a stage whose head has died (training.head_health) by a trained, live copy.
+    reseed_stage: Optional[int] = None
     progress: bool = True
     export_half: bool = False
 
@@ -83,6 +87,8 @@ class TrainRunConfig:
         if self.resume is not None and self.init_weights is not None:
             raise ValueError("resume continues a run (weights, optimiser, schedule); init_weights starts a new "
                              "one from a checkpoint's weights: give one of them")
+        if self.reseed_stage is not None and self.init_weights is None:
+            raise ValueError("reseed_stage copies a trained refinement stage into the next one: it needs init_weights")
         unknown = sorted(set(self.training_options) - set(TRAINING_FIELDS))
         if unknown:
             raise ValueError(f"training_options may set only {', '.join(TRAINING_FIELDS)}; got {', '.join(unknown)}")
@@ -104,6 +110,7 @@ class TrainResult:
     num_train_samples: int
     num_val_samples: int
     metrics: Dict[str, float]
+    dead_heads: List[str]  # output heads with no live hidden unit at the last validation
 
 
 def _subset(dataset: CachedSampleDataset, scenarios: Sequence[Path]) -> Subset:
@@ -176,6 +183,10 @@ def train(config: TrainRunConfig) -> TrainResult:
                 logger.warning("init_weights: the given %s config is ignored (the checkpoint's differs in %s)", name,
                                ", ".join(differing))
         config.model = dataclasses.replace(initial.model_config, **config.training_options)
+        stages = config.model.refinement_stages
+        if config.reseed_stage is not None and not 2 <= config.reseed_stage <= stages:
+            raise ValueError(f"reseed_stage must be in 2..{stages} for {config.init_weights} ({stages} refinement "
+                             f"stage(s)), got {config.reseed_stage}")
         config.features = initial.feature_config
         features = config.features
     train_set, val_set = prepare_data(config, features)
@@ -185,6 +196,11 @@ def train(config: TrainRunConfig) -> TrainResult:
         if initial is not None:
             module.model.load_state_dict(initial.state_dict, strict=True)
             module.metadata["initialised_from"] = str(initial.path)
+            if config.reseed_stage is not None:
+                module.model.reseed_refinement_stage(config.reseed_stage)
+                module.metadata["reseeded"] = f"refine{config.reseed_stage} from refine{config.reseed_stage - 1}"
+                logger.info("refinement stage %d starts as a copy of stage %d", config.reseed_stage,
+                            config.reseed_stage - 1)
     elif module.optim_config.total_steps != config.epochs * steps_per_epoch:
         logger.warning("the resumed schedule spans %d steps, --epochs %d gives %d: the learning rate follows the "
                        "checkpoint's schedule", module.optim_config.total_steps, config.epochs,
@@ -207,8 +223,8 @@ def train(config: TrainRunConfig) -> TrainResult:
         dirpath=checkpoint_dir, filename="best-epoch{epoch:03d}", monitor=BEST_METRIC if val_loader else None,
         mode="min", save_top_k=1, save_last=True, auto_insert_metric_name=False,
     )
-    throughput = ThroughputMonitor()
-    callbacks: List[pl.Callback] = [best, throughput, pl.callbacks.LearningRateMonitor(logging_interval="step")]
+    throughput, heads = ThroughputMonitor(), HeadActivityMonitor()
+    callbacks: List[pl.Callback] = [best, throughput, heads, pl.callbacks.LearningRateMonitor(logging_interval="step")]
     if config.progress:
         callbacks.append(pl.callbacks.TQDMProgressBar(refresh_rate=1))
     trainer = pl.Trainer(
@@ -231,7 +247,7 @@ def train(config: TrainRunConfig) -> TrainResult:
         trainer.validate(module, val_loader, verbose=False)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
     result = TrainResult(best_path, last, exported, throughput.total, time.perf_counter() - started, len(train_set),
-                         len(val_set), metrics)
+                         len(val_set), metrics, heads.dead_heads)
     logger.info("trained %d samples in %.1f s of training batches: %.2f samples/s; exported %s",
                 throughput.total.samples, throughput.total.seconds, throughput.total.samples_per_second, exported)
     return result

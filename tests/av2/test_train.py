@@ -35,6 +35,7 @@ def test_train_smoke(tmp_path: Path, capsys):
     assert main(argv) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert "val/minFDE6" in result["metrics"]
+    assert 0.0 < result["metrics"]["val/live_units/refine1/theta"] <= 1.0  # the dead-head monitor ran
     checkpoint = load_checkpoint(result["exported"])
     assert checkpoint.feature_config == Av2FeatureConfig()
     assert checkpoint.model_config == tiny_model_config()

@@ -158,3 +158,30 @@ def test_trainable_fine_tunes_the_named_parts_of_a_checkpoint_only(tmp_path, cap
     with pytest.raises(SystemExit):
         _parse(["train", "--data", "d", "--trainable", "encoder"])
     assert "invalid choice: 'encoder'" in capsys.readouterr().err
+
+
+def test_reseed_stage_starts_a_refinement_stage_as_a_copy_of_the_one_before(tmp_path, capsys, caplog):
+    data = tmp_path / "data"
+    write_scenarios(data, 2)
+    options = [arg for option in TINY_OPTIONS + ["refinement_stages=2"] for arg in ("--model-option", option)]
+    common = ["train", "--data", str(data), "--batch-size", "4", "--val-fraction", "0.5", "--no-progress", "--json",
+              "--warmup-epochs", "0", "--epochs", "1", "--max-steps", "1", "--cache", str(tmp_path / "cache")]
+    first = _train(common + ["--out", str(tmp_path / "first")] + options, capsys)
+    assert isinstance(first["dead_heads"], list)
+    assert "val/live_units/refine2/theta" in first["metrics"]
+    # Only the agent head trains, so the exported refinement stages show the copy exactly.
+    with caplog.at_level(logging.INFO, logger="polaris_planner.training.train"):
+        reseeded = _train(common + ["--out", str(tmp_path / "reseeded"), "--init-weights", first["exported"],
+                                    "--reseed-stage", "2", "--trainable", "agent_head"], capsys)
+    assert "refinement stage 2 starts as a copy of stage 1" in caplog.text
+    initial, result = load_checkpoint(first["exported"]), load_checkpoint(reseeded["exported"])
+    assert result.metadata["reseeded"] == "refine2 from refine1"
+    stage2 = {k: v for k, v in result.state_dict.items() if k.startswith("refinements.1.")}
+    assert stage2 and all(torch.equal(v, initial.state_dict[k.replace("refinements.1.", "refinements.0.")])
+                          for k, v in stage2.items())
+    assert not all(torch.equal(v, initial.state_dict[k]) for k, v in stage2.items())
+    with pytest.raises(ValueError, match="reseed_stage must be in 2..2"):
+        args = _parse(common + ["--out", str(tmp_path / "bad"), "--init-weights", first["exported"], "--reseed-stage", "3"])
+        args.func(args)
+    with pytest.raises(ValueError, match="needs init_weights"):
+        TrainRunConfig(data_dir=tmp_path, out_dir=tmp_path, reseed_stage=2)

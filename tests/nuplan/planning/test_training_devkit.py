@@ -113,6 +113,9 @@ def test_trainable_parts_reach_the_lightning_module(cache, scenario_dir):
                                "polaris_training.trainable=[decoder,refinements]"))
     recorded = torch.load(exported.parent / "checkpoints" / "last.ckpt", weights_only=True)["optim_config"]
     assert recorded["fields"]["trainable"] == ["decoder", "refinements"]
+    # The dead-head monitor runs in the devkit trainer too: its live fractions are in the CSV log.
+    header = next(exported.parent.glob("csv/*/metrics.csv")).read_text().splitlines()[0].split(",")
+    assert "val/live_units/refine1/theta" in header and "val/live_units/agents/future" in header
 
 
 def test_unsupported_py_func_is_named(cache, scenario_dir):

@@ -39,6 +39,7 @@ from polaris_planner.nuplan.planning.training.data_loader.datamodule import Pola
 from polaris_planner.nuplan.planning.training.modeling.lightning_adapter import DevkitPolarisModule
 from polaris_planner.nuplan.planning.training.modeling.polaris_model_wrapper import PolarisModelWrapper
 from polaris_planner.training.callbacks import ThroughputMonitor
+from polaris_planner.training.head_health import HeadActivityMonitor
 from polaris_planner.training.optim import OptimConfig
 
 logger = logging.getLogger(__name__)
@@ -132,7 +133,7 @@ def latest_last_checkpoint(output_dir: Path) -> Optional[Path]:
 
 
 def build_callbacks(cfg: DictConfig, checkpoint_dir: Path) -> List[pl.Callback]:
-    """Best/last checkpoints, throughput and learning rate, then any `callbacks.<name>` the user adds."""
+    """Best/last checkpoints, throughput, dead output heads and learning rate, then any `callbacks.<name>` the user adds."""
     checkpoint_cfg = cfg.lightning.trainer.checkpoint
     callbacks: List[pl.Callback] = [
         pl.callbacks.ModelCheckpoint(
@@ -141,6 +142,7 @@ def build_callbacks(cfg: DictConfig, checkpoint_dir: Path) -> List[pl.Callback]:
             auto_insert_metric_name=False,
         ),
         ThroughputMonitor(),
+        HeadActivityMonitor(),
         pl.callbacks.LearningRateMonitor(logging_interval="step"),
     ]
     for name, callback_cfg in (cfg.get("callbacks") or {}).items():
