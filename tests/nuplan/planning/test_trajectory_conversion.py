@@ -28,6 +28,7 @@ from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion im
     NonFiniteTrajectoryError,
     forward_only,
     plan_to_states,
+    smooth_path,
     stopping_states,
 )
 from tests.nuplan.planning.handmade import START_US, STEP_US, ego_state  # noqa: E402
@@ -63,7 +64,11 @@ def test_curve_headings_follow_the_path_and_the_kinematics_agree():
     radius, speed = 20.0, 6.0
     angle = speed * T / radius
     plan = np.stack([radius * np.sin(angle), radius * (1 - np.cos(angle))], axis=1)  # left turn
-    states = plan_to_states(plan, ego_state(0.0, speed=speed))
+    smoothed = plan_to_states(plan, ego_state(0.0, speed=speed))  # the default: smoothed first
+    np.testing.assert_allclose(_xy(smoothed)[1:], plan, atol=0.05)
+    np.testing.assert_allclose(np.unwrap(_heading(smoothed)[1:-1]), angle[:-1], atol=0.02)
+    # Unsmoothed, the kinematics follow the exact circle.
+    states = plan_to_states(plan, ego_state(0.0, speed=speed), ConversionConfig(smoothing_window=0))
     heading = _heading(states)[1:-1]
     np.testing.assert_allclose(np.unwrap(heading), angle[:-1], atol=0.02)
     yaw_rate = np.array([s.dynamic_car_state.angular_velocity for s in states])[2:-2]
@@ -71,6 +76,24 @@ def test_curve_headings_follow_the_path_and_the_kinematics_agree():
     steering = np.array([s.tire_steering_angle for s in states])[2:-2]
     np.testing.assert_allclose(steering, math.atan(get_pacifica_parameters().wheel_base / radius), rtol=0.02)
     np.testing.assert_allclose(_speed(states)[1:-1], speed, rtol=0.01)
+
+
+def test_smoothing_removes_sideways_jitter_and_keeps_the_path():
+    rng = np.random.default_rng(1)
+    straight = np.stack([8.0 * T, np.zeros(F)], axis=1)
+    jittered = straight + np.stack([np.zeros(F), rng.normal(scale=0.01 * straight[:, 0])], axis=1)  # 1 cm per m
+    raw = plan_to_states(jittered, ego_state(0.0, speed=8.0), ConversionConfig(smoothing_window=0))
+    smooth = plan_to_states(jittered, ego_state(0.0, speed=8.0))
+    assert np.abs(_heading(smooth)).mean() < 0.3 * np.abs(_heading(raw)).mean()
+    assert np.abs(_xy(smooth)[1:, 1]).mean() < np.abs(jittered[:, 1]).mean()
+    np.testing.assert_allclose(_xy(smooth)[-1, 0], 64.0, atol=0.5)
+    # A straight line or a parabola is left exactly where it is, short plans too.
+    for count in (2, 3, 4, F):
+        line = straight[:count] + [0.0, 0.5] * straight[:count, :1] ** 2 / 100.0
+        np.testing.assert_allclose(smooth_path(line, 21, 2), line, atol=1e-9)
+    np.testing.assert_allclose(smooth_path(straight[:1], 21, 2), straight[:1])
+    with pytest.raises(ValueError, match="odd and above smoothing_order"):
+        ConversionConfig(smoothing_window=20)
 
 
 def test_jitter_at_standstill_becomes_a_stop_at_the_current_pose():
