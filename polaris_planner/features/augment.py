@@ -54,13 +54,17 @@ def perturb_ego(sample: PolarisSample, dx: float, dy: float, dyaw: float, speed_
     return out
 
 
-def drop_ego_history(sample: PolarisSample) -> PolarisSample:
-    """The sample with the ego's past marked unobserved (and zeroed as padding); the present stays."""
+def drop_ego_history(sample: PolarisSample, keep_steps: int = 0) -> PolarisSample:
+    """The sample with the ego's past marked unobserved (and zeroed as padding) except its last
+    `keep_steps` steps; the present always stays."""
+    if keep_steps < 0:
+        raise ValueError(f"keep_steps must be >= 0, got {keep_steps}")
     out = _copy(sample)
-    out.agent_history_valid[0, :-1] = False
-    out.agent_history_xy[0, :-1] = 0.0
-    out.agent_history_heading[0, :-1] = 0.0
-    out.agent_history_velocity[0, :-1] = 0.0
+    hidden = slice(0, max(sample.agent_history_valid.shape[1] - 1 - keep_steps, 0))
+    out.agent_history_valid[0, hidden] = False
+    out.agent_history_xy[0, hidden] = 0.0
+    out.agent_history_heading[0, hidden] = 0.0
+    out.agent_history_velocity[0, hidden] = 0.0
     return out
 
 

@@ -80,6 +80,17 @@ def test_history_dropout_keeps_only_the_present(sample):
     assert sample.agent_history_valid[0].all()
 
 
+@pytest.mark.parametrize("keep", [1, 5, 20, 30])
+def test_history_dropout_can_keep_the_latest_steps(sample, keep):
+    kept = drop_ego_history(sample, keep_steps=keep)
+    visible = np.arange(21) >= 20 - keep
+    np.testing.assert_array_equal(kept.agent_history_valid[0], visible)
+    np.testing.assert_array_equal(kept.agent_history_xy[0, visible], sample.agent_history_xy[0, visible])
+    assert not kept.agent_history_xy[0, ~visible].any() and not kept.agent_history_heading[0, ~visible].any()
+    with pytest.raises(ValueError, match="keep_steps"):
+        drop_ego_history(sample, keep_steps=-1)
+
+
 def test_augment_draws_are_bounded_and_reproducible(snapshot, sample):
     config = AugmentationConfig(perturb_probability=1.0, max_position_offset=0.5, max_heading_offset=0.1,
                                 max_speed_fraction=0.2, history_dropout_probability=0.5)

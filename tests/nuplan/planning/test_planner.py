@@ -179,3 +179,31 @@ def test_cuda_request_without_cuda_falls_back_to_cpu(checkpoint, caplog):
     with caplog.at_level(logging.WARNING):
         planner = PolarisPlanner(checkpoint_path=str(checkpoint), device="cuda")
     assert planner.device.type == "cpu" and "CUDA is not available" in caplog.text
+
+
+@pytest.mark.parametrize("keep", [None, 0, 4])
+def test_ego_history_steps_hide_only_the_egos_older_past(checkpoint, monkeypatch, keep):
+    planner = PolarisPlanner(checkpoint_path=str(checkpoint), ego_history_steps=keep)
+    planner.initialize(initialization(TinyMap(), ("rb1", "rbc", "rb2")))
+    seen = []
+    real_forward = type(planner._model).forward
+
+    def recording(self, batch):
+        seen.append(batch)
+        return real_forward(self, batch)
+
+    monkeypatch.setattr(type(planner._model), "forward", recording)
+    drive = Drive()
+    _is_plan(planner.compute_trajectory(drive.planner_input(21)), drive, 21)
+    valid = seen[0].agent_history_valid[0]
+    steps = valid.shape[1]
+    visible = steps if keep is None else keep + 1  # the present always stays
+    assert valid[0].tolist() == [False] * (steps - visible) + [True] * visible
+    assert float(seen[0].agent_history_xy[0, 0, :steps - visible].abs().sum()) == 0.0
+    assert bool(valid[1:, 0].any())  # other agents keep their oldest steps
+    assert pickle.loads(pickle.dumps(planner)).ego_history_steps == keep
+
+
+def test_negative_ego_history_steps_are_refused(checkpoint):
+    with pytest.raises(ValueError, match="ego_history_steps"):
+        PolarisPlanner(checkpoint_path=str(checkpoint), ego_history_steps=-1)

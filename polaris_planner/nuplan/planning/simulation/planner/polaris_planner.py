@@ -3,6 +3,10 @@
 Per step: features (the shared extraction through `PolarisFeatureBuilder`), one forward pass, the
 top-scoring mode of the last refinement stage, converted to an `InterpolatedTrajectory` of global
 ego states that the experiment's controller (two-stage LQR in every official challenge) tracks.
+`ego_history_steps=k` shows the network only the ego's last k past steps besides its present (0: the
+present alone, the input that history-dropout training teaches, features.augment): a network that
+extrapolates its own past drifts off the road in closed loop, where that past is its own small errors
+(docs/planner.md). `None` (the default) keeps the whole history.
 
 It never takes a simulation down. A failure while building features, running the network or
 converting its output, or a non-finite output, is logged with the reason and answered with a safe
@@ -37,6 +41,8 @@ from nuplan.planning.simulation.planner.planner_report import MLPlannerReport
 from nuplan.planning.simulation.trajectory.abstract_trajectory import AbstractTrajectory
 from nuplan.planning.simulation.trajectory.interpolated_trajectory import InterpolatedTrajectory
 
+from polaris_planner.contract import collate
+from polaris_planner.features.augment import drop_ego_history
 from polaris_planner.checkpoints import DEFAULT_CHECKPOINT, CheckpointError, PolarisCheckpoint, load_model
 from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion import (
     ConversionConfig,
@@ -108,11 +114,12 @@ class PolarisPlanner(AbstractPlanner):
         map_refresh_distance: float = NuplanFeatureConfig.map_refresh_distance,
         conversion: Optional[Dict[str, Any]] = None,
         retain_freed_memory: bool = True,
+        ego_history_steps: Optional[int] = None,
     ) -> None:
         self._configure(dict(
             checkpoint_path=checkpoint_path, device=device, torch_threads=torch_threads,
             map_refresh_distance=map_refresh_distance, conversion=dict(conversion or {}),
-            retain_freed_memory=retain_freed_memory,
+            retain_freed_memory=retain_freed_memory, ego_history_steps=ego_history_steps,
         ))
         self._load()  # fail now, with the checkpoint's problem, rather than at the first step
 
@@ -140,6 +147,9 @@ class PolarisPlanner(AbstractPlanner):
         self.torch_threads = arguments["torch_threads"]
         # Absent from planners pickled (into simulation logs) before the switch existed.
         self.retain_freed_memory = arguments.get("retain_freed_memory", True)
+        self.ego_history_steps = arguments.get("ego_history_steps")
+        if self.ego_history_steps is not None and int(self.ego_history_steps) < 0:
+            raise ValueError(f"PolarisPlanner: ego_history_steps must be >= 0 or null, got {self.ego_history_steps}")
         self.conversion = ConversionConfig(**arguments["conversion"])
         self.nuplan_config = NuplanFeatureConfig(map_refresh_distance=arguments["map_refresh_distance"])
         self._model: Optional[torch.nn.Module] = None
@@ -176,8 +186,10 @@ class PolarisPlanner(AbstractPlanner):
         current: EgoState = current_input.history.current_state[0]
         started = time.perf_counter()
         try:
-            feature = self._builder.get_features_from_simulation(current_input, self._initialization)
-            batch = feature.batch().to(self.device)
+            sample = self._builder.get_features_from_simulation(current_input, self._initialization).sample()
+            if self.ego_history_steps is not None:
+                sample = drop_ego_history(sample, int(self.ego_history_steps))
+            batch = collate([sample]).to(self.device)
         except Exception as error:  # any feature failure: stop safely, keep the simulation alive
             self._feature_runtimes.append(time.perf_counter() - started)
             return self._fallback(current_input, current, "building features failed", error)
