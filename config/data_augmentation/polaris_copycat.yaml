@@ -8,3 +8,4 @@ polaris_copycat:
   max_position_offset: 1.0     # [m] uniform offset per ego axis
   max_heading_offset: 0.15     # [rad]
   max_speed_fraction: 0.2      # current speed scaled by a factor in [1 - f, 1 + f]
+  perturb_history: rigid       # rigid: the past moves with the pose; drift: it bends from the expert path into it

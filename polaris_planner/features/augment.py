@@ -6,6 +6,9 @@ motion stays self-consistent); everything that belongs to the world (map, other 
 targets, including the ego's expert future) keeps its global position and is re-expressed in the new
 ego frame. The network thus learns to return to the expert path instead of extrapolating its past.
 Selection and radius were decided before the shift, so order and bounds may be off by the offset.
+With `perturb_history="drift"` the ego's past instead starts on the expert's path and bends into the
+offset, growing linearly to the full offset now: the past a closed loop produces when the planner has
+drifted, which a network must learn not to extrapolate.
 
 History dropout: hide the ego's past, keeping only its current state.
 """
@@ -16,7 +19,7 @@ import numpy as np
 
 from polaris_planner.contract import PolarisSample
 from polaris_planner.features.config import AugmentationConfig
-from polaris_planner.geometry.polar import pose_to_local, rotate_vectors
+from polaris_planner.geometry.polar import pose_to_local, rotate_vectors, wrap_angle
 
 
 def _copy(sample: PolarisSample) -> PolarisSample:
@@ -31,17 +34,23 @@ def _move(xy: np.ndarray, heading: np.ndarray | None, valid: np.ndarray, origin:
     return local[..., :2], local[..., 2]
 
 
-def perturb_ego(sample: PolarisSample, dx: float, dy: float, dyaw: float, speed_scale: float) -> PolarisSample:
-    """The sample as seen from an ego whose current pose is (dx, dy, dyaw) in the original ego frame."""
+def perturb_ego(sample: PolarisSample, dx: float, dy: float, dyaw: float, speed_scale: float,
+                history: str = "rigid") -> PolarisSample:
+    """The sample as seen from an ego whose current pose is (dx, dy, dyaw) in the original ego frame;
+    `history` "rigid" or "drift" (module docstring)."""
     out = _copy(sample)
     origin = np.array([dx, dy, dyaw], dtype=np.float64)
     world = np.arange(sample.agent_valid.shape[0]) > 0  # every agent but the ego is part of the world
-    xy, heading = _move(sample.agent_history_xy, sample.agent_history_heading,
-                        sample.agent_history_valid & world[:, None], origin)
+    xy, heading = _move(sample.agent_history_xy, sample.agent_history_heading, sample.agent_history_valid, origin)
+    velocity = np.where(sample.agent_history_valid[..., None],
+                        rotate_vectors(sample.agent_history_velocity, -dyaw), 0.0)
     out.agent_history_xy[world] = xy[world]
     out.agent_history_heading[world] = heading[world]
-    velocity = rotate_vectors(sample.agent_history_velocity, -dyaw)
-    out.agent_history_velocity[world] = np.where(sample.agent_history_valid[..., None], velocity, 0.0)[world]
+    out.agent_history_velocity[world] = velocity[world]
+    if history == "drift":
+        _bend_ego_past(out, sample, xy[0], heading[0], dyaw)
+    elif history != "rigid":
+        raise ValueError(f"perturb_ego: history must be 'rigid' or 'drift', got {history!r}")
     out.agent_history_velocity[0, -1] = sample.agent_history_velocity[0, -1] * speed_scale
     xy, heading = _move(sample.agent_keypoint_xy, sample.agent_keypoint_heading, sample.agent_valid & world, origin)
     out.agent_keypoint_xy[world] = xy[world]
@@ -52,6 +61,27 @@ def perturb_ego(sample: PolarisSample, dx: float, dy: float, dyaw: float, speed_
     out.map_keypoint_xy[:], out.map_keypoint_heading[:] = _move(
         sample.map_keypoint_xy, sample.map_keypoint_heading, sample.map_valid, origin)
     return out
+
+
+def _bend_ego_past(out: PolarisSample, sample: PolarisSample, expert_xy: np.ndarray, expert_heading: np.ndarray,
+                   dyaw: float) -> None:
+    """The ego's past blended from the expert's (re-expressed in the new frame) at its oldest observed
+    step to the rigidly moved one (its original ego-frame values) now, linearly in time."""
+    valid = sample.agent_history_valid[0]
+    steps = np.flatnonzero(valid)
+    if steps.size < 2:
+        return
+    weight = np.zeros(valid.shape)
+    weight[steps] = (steps - steps[0]) / (steps[-1] - steps[0])
+    rigid_xy, rigid_heading = sample.agent_history_xy[0], sample.agent_history_heading[0]
+    out.agent_history_xy[0] = np.where(valid[:, None], expert_xy + weight[:, None] * (rigid_xy - expert_xy), 0.0)
+    turn = wrap_angle(rigid_heading.astype(np.float64) - expert_heading)
+    out.agent_history_heading[0] = np.where(valid, wrap_angle(expert_heading + weight * turn), 0.0)
+    angle = -(1.0 - weight) * dyaw  # the expert's velocities are turned by -dyaw, the rigid ones not at all
+    c, s = np.cos(angle), np.sin(angle)
+    v = sample.agent_history_velocity[0].astype(np.float64)
+    bent = np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]], axis=-1)
+    out.agent_history_velocity[0] = np.where(valid[:, None], bent, 0.0)
 
 
 def drop_ego_history(sample: PolarisSample, keep_steps: int = 0) -> PolarisSample:
@@ -74,7 +104,7 @@ def augment_sample(sample: PolarisSample, config: AugmentationConfig, rng: np.ra
         dx, dy = rng.uniform(-config.max_position_offset, config.max_position_offset, size=2)
         dyaw = rng.uniform(-config.max_heading_offset, config.max_heading_offset)
         scale = rng.uniform(1.0 - config.max_speed_fraction, 1.0 + config.max_speed_fraction)
-        sample = perturb_ego(sample, float(dx), float(dy), float(dyaw), float(scale))
+        sample = perturb_ego(sample, float(dx), float(dy), float(dyaw), float(scale), config.perturb_history)
     if rng.random() < config.history_dropout_probability:
         sample = drop_ego_history(sample)
     return sample

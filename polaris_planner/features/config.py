@@ -59,6 +59,9 @@ class FeatureConfig:
         return {k: (mine[k], theirs[k]) for k in mine if mine[k] != theirs[k]}
 
 
+PERTURB_HISTORY_MODES = ("rigid", "drift")
+
+
 @dataclass(frozen=True)
 class AugmentationConfig:
     """Counter-measures against the copycat shortcut (an imitation planner extrapolating its own past).
@@ -72,6 +75,7 @@ class AugmentationConfig:
     max_heading_offset: float = 0.15  # ours (rad), about 8.6 degrees
     max_speed_fraction: float = 0.2  # ours: current velocity scaled by a factor in [1 - f, 1 + f]
     history_dropout_probability: float = 0.0  # chance of hiding the ego's past (current step kept)
+    perturb_history: str = "rigid"  # "rigid": the ego's past moves with it; "drift": it bends into the offset
 
     def __post_init__(self) -> None:
         for name in ("perturb_probability", "history_dropout_probability"):
@@ -81,6 +85,9 @@ class AugmentationConfig:
         for name in ("max_position_offset", "max_heading_offset", "max_speed_fraction"):
             if float(getattr(self, name)) < 0.0:
                 raise ValueError(f"AugmentationConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.perturb_history not in PERTURB_HISTORY_MODES:
+            raise ValueError(f"AugmentationConfig.perturb_history must be one of {PERTURB_HISTORY_MODES}, "
+                             f"got {self.perturb_history!r}")
         if self.max_speed_fraction > 1.0:
             raise ValueError(f"AugmentationConfig.max_speed_fraction must be <= 1, got {self.max_speed_fraction}")
 

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Sequence, TypeVar
 
 from polaris_planner.features.cache import SamplingConfig
-from polaris_planner.features.config import AugmentationConfig, FeatureConfig
+from polaris_planner.features.config import PERTURB_HISTORY_MODES, AugmentationConfig, FeatureConfig
 from polaris_planner.model.config import NETWORK_PARTS, TRAINING_FIELDS, PolarisConfig
 
 logger = logging.getLogger(__name__)
@@ -121,6 +121,9 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                              "after each validation)")
     parser.add_argument("--perturb-prob", type=float, default=0.0, help="copycat counter-measure: ego state perturbation")
     parser.add_argument("--history-dropout", type=float, default=0.0, help="copycat counter-measure: hide the ego's past")
+    parser.add_argument("--perturb-history", choices=PERTURB_HISTORY_MODES, default="rigid",
+                        help="with --perturb-prob: the ego's past moves with the perturbed pose (rigid) or bends "
+                             "from the expert's path into it (drift, the past of a planner that has drifted)")
     parser.add_argument("--export-half", action="store_true", help="store the exported polaris.pt in float16")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars (log files, CI)")
     parser.add_argument("--json", action="store_true", help="print one JSON summary object at the end")
@@ -151,7 +154,8 @@ def _train(args: argparse.Namespace) -> int:
         features=apply_overrides(FeatureConfig(), args.feature_option),
         sampling=SamplingConfig(stride=args.sample_stride),
         augmentation=AugmentationConfig(perturb_probability=args.perturb_prob,
-                                        history_dropout_probability=args.history_dropout),
+                                        history_dropout_probability=args.history_dropout,
+                                        perturb_history=args.perturb_history),
         epochs=args.epochs, warmup_epochs=args.warmup_epochs, batch_size=args.batch_size, lr=args.lr,
         weight_decay=args.weight_decay, val_fraction=args.val_fraction, seed=args.seed, max_time_s=args.max_time,
         max_steps=args.max_steps, threads=args.threads, loader_workers=args.workers, cache_workers=args.cache_workers,

@@ -62,6 +62,36 @@ def test_perturbation_re_expresses_world_and_targets_consistently(snapshot, samp
     np.testing.assert_array_equal(sample.target_xy, build_sample(snapshot).target_xy)
 
 
+def test_drifting_past_starts_on_the_experts_path_and_ends_at_the_new_pose(snapshot, sample):
+    offset = (0.2, 0.9, -0.1)
+    rigid = perturb_ego(sample, *offset, speed_scale=1.0)
+    drift = perturb_ego(sample, *offset, speed_scale=1.0, history="drift")
+    new_origin = pose_to_global(np.array(offset), snapshot.ego.pose[-1])
+    past = drift.agent_history_xy[0].astype(np.float64)
+    # The oldest step is where the expert really was; the present is the perturbed pose itself.
+    np.testing.assert_allclose(from_local_frame(past[:1], new_origin), snapshot.ego.pose[:1, :2], atol=1e-4)
+    np.testing.assert_allclose(wrap_angle(drift.agent_history_heading[0, 0] + new_origin[2] - snapshot.ego.pose[0, 2]),
+                               0.0, atol=1e-5)
+    np.testing.assert_array_equal(drift.agent_history_xy[0, -1], rigid.agent_history_xy[0, -1])
+    # Halfway (step 10 of 0..20) it lies halfway between the expert's past and the rigidly moved one.
+    assert sample.agent_history_valid[0].all()
+    rigid_mid = rigid.agent_history_xy[0, 10].astype(np.float64)
+    true_mid = snapshot.ego.pose[10, :2]
+    local_true_mid = drift.agent_history_xy[0, 10].astype(np.float64) * 2 - rigid_mid
+    np.testing.assert_allclose(from_local_frame(local_true_mid[None], new_origin)[0], true_mid, atol=1e-3)
+    # Speeds are kept, only turned; the world and the targets are those of the rigid perturbation.
+    np.testing.assert_allclose(np.linalg.norm(drift.agent_history_velocity[0], axis=-1),
+                               np.linalg.norm(sample.agent_history_velocity[0], axis=-1), atol=1e-4)
+    for name in FIELDS:
+        if not name.startswith("agent_history"):
+            np.testing.assert_array_equal(getattr(drift, name), getattr(rigid, name), err_msg=name)
+    np.testing.assert_array_equal(drift.agent_history_xy[1:], rigid.agent_history_xy[1:])
+    with pytest.raises(ValueError, match="history"):
+        perturb_ego(sample, *offset, speed_scale=1.0, history="bent")
+    with pytest.raises(ValueError, match="perturb_history"):
+        AugmentationConfig(perturb_history="bent")
+
+
 def test_zero_perturbation_is_identity(sample):
     same = perturb_ego(sample, 0.0, 0.0, 0.0, 1.0)
     for name in FIELDS:

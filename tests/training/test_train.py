@@ -172,10 +172,12 @@ def test_reseed_stage_starts_a_refinement_stage_as_a_copy_of_the_one_before(tmp_
     # Only the agent head trains, so the exported refinement stages show the copy exactly.
     with caplog.at_level(logging.INFO, logger="polaris_planner.training.train"):
         reseeded = _train(common + ["--out", str(tmp_path / "reseeded"), "--init-weights", first["exported"],
-                                    "--reseed-stage", "2", "--trainable", "agent_head"], capsys)
+                                    "--reseed-stage", "2", "--trainable", "agent_head",
+                                    "--perturb-prob", "1.0", "--perturb-history", "drift"], capsys)
     assert "refinement stage 2 starts as a copy of stage 1" in caplog.text
     initial, result = load_checkpoint(first["exported"]), load_checkpoint(reseeded["exported"])
     assert result.metadata["reseeded"] == "refine2 from refine1"
+    assert result.metadata["augmentation"]["perturb_history"] == "drift"
     stage2 = {k: v for k, v in result.state_dict.items() if k.startswith("refinements.1.")}
     assert stage2 and all(torch.equal(v, initial.state_dict[k.replace("refinements.1.", "refinements.0.")])
                           for k, v in stage2.items())

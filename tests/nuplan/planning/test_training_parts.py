@@ -173,3 +173,6 @@ def test_copycat_augmentor_moves_the_ego_future_with_the_perturbation():
     np.testing.assert_allclose(np.linalg.norm(moved[0, :2] - lane_after), np.linalg.norm(future[0, :2] - lane_before),
                                atol=1e-4)
     assert always.augmentation_probability.param == 1.0 and always.required_targets == ["trajectory"]
+    assert PolarisCopycatAugmentor(perturb_history="drift").config().perturb_history == "drift"
+    with pytest.raises(ValueError, match="perturb_history"):
+        PolarisCopycatAugmentor(perturb_history="bent")

@@ -52,11 +52,12 @@ class PolarisCopycatAugmentor(AbstractAugmentor):
     """Ego perturbation and history dropout on `features["polaris"]`, with `targets["trajectory"]`."""
 
     def __init__(self, augment_prob: float = 0.5, history_dropout_prob: float = 0.3, max_position_offset: float = 1.0,
-                 max_heading_offset: float = 0.15, max_speed_fraction: float = 0.2) -> None:
+                 max_heading_offset: float = 0.15, max_speed_fraction: float = 0.2,
+                 perturb_history: str = "rigid") -> None:
         self._augment_prob = float(augment_prob)
         self._history_dropout_prob = float(history_dropout_prob)
         self._offsets = dict(max_position_offset=max_position_offset, max_heading_offset=max_heading_offset,
-                             max_speed_fraction=max_speed_fraction)
+                             max_speed_fraction=max_speed_fraction, perturb_history=perturb_history)
         self.config()  # validate now
         self._rng: Optional[np.random.Generator] = None
         self._rng_pid: Optional[int] = None
