@@ -41,9 +41,9 @@ from nuplan.planning.simulation.planner.planner_report import MLPlannerReport
 from nuplan.planning.simulation.trajectory.abstract_trajectory import AbstractTrajectory
 from nuplan.planning.simulation.trajectory.interpolated_trajectory import InterpolatedTrajectory
 
+from polaris_planner.checkpoints import DEFAULT_CHECKPOINT, CheckpointError, PolarisCheckpoint, load_model
 from polaris_planner.contract import collate
 from polaris_planner.features.augment import drop_ego_history
-from polaris_planner.checkpoints import DEFAULT_CHECKPOINT, CheckpointError, PolarisCheckpoint, load_model
 from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion import (
     ConversionConfig,
     NonFiniteTrajectoryError,
