@@ -18,8 +18,8 @@ from __future__ import annotations
 import numpy as np
 
 from polaris_planner.contract import PolarisSample
-from polaris_planner.features.config import AugmentationConfig
-from polaris_planner.geometry.polar import pose_to_local, rotate_vectors, wrap_angle
+from polaris_planner.features.config import PERTURB_HISTORY_MODES, AugmentationConfig
+from polaris_planner.geometry.polar import polar_to_vector, pose_to_local, rotate_vectors, vector_to_polar, wrap_angle
 
 
 def _copy(sample: PolarisSample) -> PolarisSample:
@@ -49,8 +49,8 @@ def perturb_ego(sample: PolarisSample, dx: float, dy: float, dyaw: float, speed_
     out.agent_history_velocity[world] = velocity[world]
     if history == "drift":
         _bend_ego_past(out, sample, xy[0], heading[0], dyaw)
-    elif history != "rigid":
-        raise ValueError(f"perturb_ego: history must be 'rigid' or 'drift', got {history!r}")
+    elif history not in PERTURB_HISTORY_MODES:
+        raise ValueError(f"perturb_ego: history must be one of {PERTURB_HISTORY_MODES}, got {history!r}")
     out.agent_history_velocity[0, -1] = sample.agent_history_velocity[0, -1] * speed_scale
     xy, heading = _move(sample.agent_keypoint_xy, sample.agent_keypoint_heading, sample.agent_valid & world, origin)
     out.agent_keypoint_xy[world] = xy[world]
@@ -73,15 +73,13 @@ def _bend_ego_past(out: PolarisSample, sample: PolarisSample, expert_xy: np.ndar
         return
     weight = np.zeros(valid.shape)
     weight[steps] = (steps - steps[0]) / (steps[-1] - steps[0])
-    rigid_xy, rigid_heading = sample.agent_history_xy[0], sample.agent_history_heading[0]
+    rigid_xy = sample.agent_history_xy[0]
     out.agent_history_xy[0] = np.where(valid[:, None], expert_xy + weight[:, None] * (rigid_xy - expert_xy), 0.0)
-    turn = wrap_angle(rigid_heading.astype(np.float64) - expert_heading)
-    out.agent_history_heading[0] = np.where(valid, wrap_angle(expert_heading + weight * turn), 0.0)
-    angle = -(1.0 - weight) * dyaw  # the expert's velocities are turned by -dyaw, the rigid ones not at all
-    c, s = np.cos(angle), np.sin(angle)
-    v = sample.agent_history_velocity[0].astype(np.float64)
-    bent = np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]], axis=-1)
-    out.agent_history_velocity[0] = np.where(valid[:, None], bent, 0.0)
+    # The expert's past is the rigid one turned by -dyaw: headings and velocities turn back with the weight.
+    out.agent_history_heading[0] = np.where(valid, wrap_angle(expert_heading + weight * dyaw), 0.0)
+    speed_direction = vector_to_polar(sample.agent_history_velocity[0].astype(np.float64))
+    speed_direction[:, 1] -= (1.0 - weight) * dyaw
+    out.agent_history_velocity[0] = np.where(valid[:, None], polar_to_vector(speed_direction), 0.0)
 
 
 def drop_ego_history(sample: PolarisSample, keep_steps: int = 0) -> PolarisSample:
