@@ -134,6 +134,10 @@ class PolarisSample:
     def as_dict(self) -> Dict[str, np.ndarray]:
         return {name: getattr(self, name) for name in FIELDS}
 
+    def copy(self) -> "PolarisSample":
+        """A deep copy: augmentations and probes change the copy's arrays, never the cached sample's."""
+        return PolarisSample(**{name: array.copy() for name, array in self.as_dict().items()})
+
 
 @dataclass
 class PolarisBatch:

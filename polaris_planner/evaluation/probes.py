@@ -58,7 +58,7 @@ class ProbeConfig:
 
 def with_lights(sample: PolarisSample, old: TrafficLightState, new: TrafficLightState) -> PolarisSample:
     """A copy of the sample with every map element whose light is `old` set to `new`."""
-    out = PolarisSample(**{k: v.copy() for k, v in sample.as_dict().items()})
+    out = sample.copy()
     out.map_traffic_light[(sample.map_traffic_light == int(old)) & sample.map_valid] = int(new)
     return out
 

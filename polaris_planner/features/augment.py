@@ -22,10 +22,6 @@ from polaris_planner.features.config import PERTURB_HISTORY_MODES, AugmentationC
 from polaris_planner.geometry.polar import polar_to_vector, pose_to_local, rotate_vectors, vector_to_polar, wrap_angle
 
 
-def _copy(sample: PolarisSample) -> PolarisSample:
-    return PolarisSample(**{k: v.copy() for k, v in sample.as_dict().items()})
-
-
 def _move(xy: np.ndarray, heading: np.ndarray | None, valid: np.ndarray, origin: np.ndarray):
     """World positions/headings into the frame of `origin`, padding kept at 0."""
     pose = np.concatenate([xy.astype(np.float64), (np.zeros(xy.shape[:-1]) if heading is None else heading)[..., None]],
@@ -38,7 +34,7 @@ def perturb_ego(sample: PolarisSample, dx: float, dy: float, dyaw: float, speed_
                 history: str = "rigid") -> PolarisSample:
     """The sample as seen from an ego whose current pose is (dx, dy, dyaw) in the original ego frame;
     `history` "rigid" or "drift" (module docstring)."""
-    out = _copy(sample)
+    out = sample.copy()
     origin = np.array([dx, dy, dyaw], dtype=np.float64)
     world = np.arange(sample.agent_valid.shape[0]) > 0  # every agent but the ego is part of the world
     xy, heading = _move(sample.agent_history_xy, sample.agent_history_heading, sample.agent_history_valid, origin)
@@ -87,7 +83,7 @@ def drop_ego_history(sample: PolarisSample, keep_steps: int = 0) -> PolarisSampl
     `keep_steps` steps; the present always stays."""
     if keep_steps < 0:
         raise ValueError(f"keep_steps must be >= 0, got {keep_steps}")
-    out = _copy(sample)
+    out = sample.copy()
     hidden = slice(0, max(sample.agent_history_valid.shape[1] - 1 - keep_steps, 0))
     out.agent_history_valid[0, hidden] = False
     out.agent_history_xy[0, hidden] = 0.0

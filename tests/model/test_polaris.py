@@ -192,6 +192,16 @@ def test_contract_mismatch_is_a_clear_error():
         Polaris(config)(batch)
 
 
+def test_a_sample_copy_shares_no_array_with_its_original():
+    sample = scene_samples(tiny_config(), 1)[0]
+    copy = sample.copy()
+    for name, array in copy.as_dict().items():
+        np.testing.assert_array_equal(array, getattr(sample, name))
+        assert not np.shares_memory(array, getattr(sample, name)), name
+    copy.agent_history_xy += 1.0
+    assert not np.array_equal(copy.agent_history_xy, sample.agent_history_xy)
+
+
 def test_config_validation_and_round_trip():
     with pytest.raises(ValueError, match="coordinates"):
         PolarisConfig(coordinates="spherical")

@@ -34,7 +34,7 @@ from polaris_planner.nuplan.planning.training.preprocessing.target_builders.ego_
 
 def with_ego_future(sample: PolarisSample, trajectory: np.ndarray) -> PolarisSample:
     """A copy of `sample` whose agent-0 target is `trajectory` (F, 3); non-finite rows are unobserved."""
-    out = PolarisSample(**{k: v.copy() for k, v in sample.as_dict().items()})
+    out = sample.copy()
     valid = np.isfinite(trajectory).all(axis=-1)
     out.target_xy[0] = np.where(valid[:, None], trajectory[:, :2], 0.0)
     out.target_heading[0] = np.where(valid, trajectory[:, 2], 0.0)
