@@ -83,6 +83,11 @@ def sideways_error(xy: np.ndarray, expert_xy: np.ndarray, expert_heading: np.nda
     return np.abs(((xy - expert_xy) * normal).sum(axis=-1))
 
 
+def _mean_per_horizon(values: np.ndarray, valid: np.ndarray) -> List[float]:
+    """(N, H) values -> per horizon the mean over the samples whose expert future is observed there."""
+    return [float(values[valid[:, k], k].mean()) if valid[:, k].any() else float("nan") for k in range(values.shape[1])]
+
+
 def _network_view(samples: Sequence[PolarisSample], config: ProbeConfig) -> List[PolarisSample]:
     if config.ego_history_steps is None:
         return list(samples)
@@ -107,7 +112,7 @@ def light_response(model: torch.nn.Module, samples: Sequence[PolarisSample], con
         return result
     steps = config.horizon_steps(stopped[0].target_xy.shape[1])
     expert = distance_from_start(np.stack([s.target_xy[0] for s in stopped]).astype(np.float64))
-    result["expert"] = expert[:, steps].mean(axis=0).tolist()
+    result["expert"] = _mean_per_horizon(expert[:, steps], np.stack([s.target_valid[0] for s in stopped])[:, steps])
     conditions = {"red": stopped, "red_to_green": [with_lights(s, TrafficLightState.RED, TrafficLightState.GREEN)
                                                    for s in stopped]}
     for name, condition in conditions.items():
@@ -140,6 +145,5 @@ def drift_response(model: torch.nn.Module, samples: Sequence[PolarisSample], con
         result[name] = {}
         for stage in STAGES:
             error = sideways_error(top[stage].astype(np.float64), expert_xy, expert_heading)[:, steps]
-            result[name][stage] = [float(error[valid[:, k], k].mean()) if valid[:, k].any() else float("nan")
-                                   for k in range(len(steps))]
+            result[name][stage] = _mean_per_horizon(error, valid)
     return result
