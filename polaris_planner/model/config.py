@@ -28,8 +28,13 @@ _CHOICES: Dict[str, tuple] = {
 # output: a run that starts from a checkpoint's weights may set them anew.
 TRAINING_FIELDS = ("dropout", "drop_path", "label_smoothing", "loss_coordinates")
 
+# Switches that add a top-level part to a trained network without changing what it computes at first
+# (the part's output starts at zero): a run that starts from a checkpoint's weights may turn them on,
+# and the new part then trains from zero. Switch -> the part it adds.
+GROWABLE_FIELDS: Dict[str, str] = {"route_light_query": "route_light"}
+
 # The network's top-level parts in forward order (`Polaris`'s children): the units a run may train alone.
-NETWORK_PARTS = ("agent_encoder", "map_encoder", "scene_encoder", "decoder", "refinements", "agent_head")
+NETWORK_PARTS = ("agent_encoder", "map_encoder", "scene_encoder", "route_light", "decoder", "refinements", "agent_head")
 
 
 @dataclass
@@ -66,6 +71,11 @@ class PolarisConfig:
     bidirectional: bool = False  # the paper's 4.4M parameters are unidirectional
     map_attributes: bool = False  # embed on-route, speed limit, traffic light (the planner needs them; AV2 has none)
     speed_limit_scale: float = 30.0  # m/s that map to 1.0 in the speed-limit input (ours)
+    # The state of the light that governs the ego's route ahead, and where its stop line lies, added to
+    # the decoder's mode queries (ours; needs map_attributes). Without it the light reaches the plan only
+    # through the map tokens, which no network trained here learnt to read (docs/planner.md).
+    route_light_query: bool = False
+    route_light_distance_scale: float = 50.0  # metres that map to 1.0 in the route-light input (ours)
 
     # --- decoder and refinement ---
     decoder_cross_blocks: int = 2
@@ -117,6 +127,10 @@ class PolarisConfig:
                 raise ValueError(f"PolarisConfig.{name} must be in [0, 1), got {getattr(self, name)}")
         if self.speed_limit_scale <= 0:
             raise ValueError(f"speed_limit_scale must be > 0, got {self.speed_limit_scale}")
+        if self.route_light_query and not self.map_attributes:
+            raise ValueError("route_light_query reads the map's light and route attributes: it needs map_attributes")
+        if self.route_light_distance_scale <= 0:
+            raise ValueError(f"route_light_distance_scale must be > 0, got {self.route_light_distance_scale}")
         if self.refinement_distance_scale <= 0:
             raise ValueError(f"refinement_distance_scale must be > 0, got {self.refinement_distance_scale}")
 
@@ -148,6 +162,7 @@ class PolarisConfig:
 
         history 21 steps = 2 s at 10 Hz plus the current step (ours); future 80 steps = nuPlan's 8 s
         planning horizon at 10 Hz (ours); map attributes on, since a planner must see the route, speed
-        limits and traffic lights (ours).
+        limits and traffic lights (ours); the route's light reaches the mode queries directly (ours).
         """
-        return cls(**{"history_steps": 21, "future_steps": 80, "map_attributes": True, **overrides})
+        return cls(**{"history_steps": 21, "future_steps": 80, "map_attributes": True, "route_light_query": True,
+                      **overrides})

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Tuple
+from typing import Optional, Tuple
 
 import torch
 import torch.nn as nn
@@ -49,9 +49,14 @@ class ProposalDecoder(nn.Module):
         self.self_blocks = attention_blocks(config, config.decoder_self_blocks)
         self.head = TrajectoryHead(config)
 
-    def forward(self, scene: Tensor, scene_valid: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
-        """scene (B, N, D) with token 0 the ego/focal agent -> (mode features, trajectories, logits)."""
+    def forward(
+        self, scene: Tensor, scene_valid: Tensor, query_context: Optional[Tensor] = None
+    ) -> Tuple[Tensor, Tensor, Tensor]:
+        """scene (B, N, D) with token 0 the ego/focal agent, optional (B, D) context added to every mode
+        query (the route light) -> (mode features, trajectories, logits)."""
         modes = scene[:, :1] + self.mode_embed.weight[None]
+        if query_context is not None:
+            modes = modes + query_context[:, None]
         for block in self.cross_blocks:
             modes = block(modes, scene, scene_valid)
         for block in self.self_blocks:

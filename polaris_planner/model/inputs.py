@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from polaris_planner.contract import PolarisBatch
+from polaris_planner.contract import PolarisBatch, TrafficLightState
 from polaris_planner.geometry.polar import (
     cartesian_to_polar,
     heading_to_unit,
@@ -93,6 +93,40 @@ def map_change_features(batch: PolarisBatch, coordinates: Coordinates) -> Tensor
         change = xy[..., 1:, :] - xy[..., :-1, :]
     change = torch.where(valid[..., None], change, 0.0)
     return torch.cat([change, valid[..., None].to(change.dtype)], dim=-1)
+
+
+def route_light_ahead(batch: PolarisBatch) -> tuple[Tensor, Tensor]:
+    """The light that governs the ego's route: (B,) state and (B, 2) entry point of the nearest map
+    element that is on the route, has a known light state and whose entry (first valid point: where a
+    connector leaves its stop line) lies ahead of the ego (x > 0). State UNKNOWN and entry (0, 0) where
+    there is none. Lights are per connector, so every segment of one carries its state; the nearest
+    entry ahead is the next stop line, or the connector segment ahead while crossing.
+    """
+    first = batch.map_points_valid.to(torch.uint8).argmax(dim=-1)  # (B, M): index of the first valid point
+    entry = torch.gather(batch.map_points_xy, 2, first[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]
+    has_point = batch.map_points_valid.any(dim=-1)
+    state = batch.map_traffic_light.long()
+    candidate = (batch.map_valid & has_point & batch.map_on_route & (state != int(TrafficLightState.UNKNOWN))
+                 & (entry[..., 0] > 0.0))
+    distance = torch.where(candidate, entry.norm(dim=-1), torch.inf)
+    nearest = distance.argmin(dim=-1)  # (B,)
+    found = candidate.any(dim=-1)
+    rows = torch.arange(state.shape[0], device=state.device)
+    chosen_state = torch.where(found, state[rows, nearest], int(TrafficLightState.UNKNOWN))
+    chosen_entry = torch.where(found[:, None], entry[rows, nearest], 0.0)
+    return chosen_state, chosen_entry
+
+
+def route_light_features(batch: PolarisBatch, num_states: int, distance_scale: float) -> Tensor:
+    """(B, num_states + 2) input of the route-light query: one-hot state of `route_light_ahead` (the
+    UNKNOWN column: no light governs the route) and its entry point's (x, y) / `distance_scale`."""
+    state, entry = route_light_ahead(batch)
+    one_hot = torch.nn.functional.one_hot(state, num_states).to(entry.dtype)
+    return torch.cat([one_hot, entry / distance_scale], dim=-1)
+
+
+def route_light_dim(num_states: int) -> int:
+    return num_states + 2
 
 
 @dataclass

@@ -20,12 +20,14 @@ from polaris_planner.model.inputs import (
 from polaris_planner.model.map_encoder import MapEncoder
 from polaris_planner.model.outputs import PolarisOutput, StageOutput, top_mode
 from polaris_planner.model.refinement import RefinementStage
+from polaris_planner.model.route_light import RouteLightQuery
 from polaris_planner.model.scene_encoder import SceneEncoder
 
 
 class Polaris(nn.Module):
     """Agent encoder (MLP + Mamba) and map encoder (PointNets) -> scene encoder (relative-embedding
-    transformer) -> proposal decoder -> refinement stages; plus a head for the other agents' futures.
+    transformer) -> proposal decoder -> refinement stages; plus a head for the other agents' futures,
+    and (nuPlan) the route's light added to the decoder's mode queries.
 
     Reads only the `PolarisBatch` contract and converts its ego-frame Cartesian data to polar
     features itself (see `model.inputs`).
@@ -37,11 +39,12 @@ class Polaris(nn.Module):
         self.agent_encoder = AgentEncoder(config)
         self.map_encoder = MapEncoder(config)
         self.scene_encoder = SceneEncoder(config)
+        self.route_light = RouteLightQuery(config) if config.route_light_query else None
         self.decoder = ProposalDecoder(config)
         self.refinements = nn.ModuleList(RefinementStage(config) for _ in range(config.refinement_stages))
         self.agent_head = AgentFutureHead(config)
         for name, module in self.named_modules():
-            if not name.startswith("agent_encoder.mamba"):
+            if not name.startswith(("agent_encoder.mamba", "route_light")):
                 _init_weights(module)
 
     def forward(self, batch: PolarisBatch) -> PolarisOutput:
@@ -65,7 +68,8 @@ class Polaris(nn.Module):
             batch.map_traffic_light,
         )
         scene = self.scene_encoder(torch.cat([agents, lanes], dim=1), geometry)
-        modes, trajectory, logits = self.decoder(scene, geometry.valid)
+        query_context = self.route_light(batch) if self.route_light is not None else None
+        modes, trajectory, logits = self.decoder(scene, geometry.valid, query_context)
         stages = [self._stage(trajectory, logits)]
         for refinement in self.refinements:
             modes, trajectory, logits = refinement(modes, trajectory, scene, geometry)
@@ -118,7 +122,8 @@ class Polaris(nn.Module):
 
 def _init_weights(module: nn.Module) -> None:
     """Xavier-uniform linear weights and zero biases (the authors' choice). Not applied to the Mamba
-    blocks, which keep their own initialisation: the selective scan's step sizes depend on it."""
+    blocks, which keep their own initialisation (the selective scan's step sizes depend on it), nor to
+    the route-light query, whose output starts at zero."""
     if isinstance(module, nn.Linear):
         nn.init.xavier_uniform_(module.weight)
         if module.bias is not None:

@@ -13,7 +13,7 @@ from typing import Any, Dict, List, Sequence, TypeVar
 
 from polaris_planner.features.cache import SamplingConfig
 from polaris_planner.features.config import PERTURB_HISTORY_MODES, AugmentationConfig, FeatureConfig
-from polaris_planner.model.config import NETWORK_PARTS, TRAINING_FIELDS, PolarisConfig
+from polaris_planner.model.config import GROWABLE_FIELDS, NETWORK_PARTS, TRAINING_FIELDS, PolarisConfig
 
 logger = logging.getLogger(__name__)
 
@@ -69,10 +69,11 @@ def model_config_from_args(args: argparse.Namespace) -> PolarisConfig:
 
 
 def training_options(model: PolarisConfig, model_options: Sequence[str]) -> Dict[str, Any]:
-    """The explicitly given `--model-option`s that change training only (`TRAINING_FIELDS`), with their
-    values in `model`: they apply to a checkpoint's network config under `--init-weights` too."""
+    """The explicitly given `--model-option`s that change training only (`TRAINING_FIELDS`) or add a part
+    (`GROWABLE_FIELDS`), with their values in `model`: they apply to a checkpoint's network config under
+    `--init-weights` too."""
     given = {override_key(item) for item in model_options}
-    return {name: getattr(model, name) for name in TRAINING_FIELDS if name in given}
+    return {name: getattr(model, name) for name in TRAINING_FIELDS + tuple(GROWABLE_FIELDS) if name in given}
 
 
 def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -104,7 +105,9 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     start.add_argument("--init-weights", type=Path, default=None,
                         help="start a new run (fresh optimiser and schedule) from this checkpoint's weights and "
                              "configs, e.g. the shipped one, to train it further on other data or longer; "
-                             "--model-option may still set its training-only fields (" + ", ".join(TRAINING_FIELDS) + ")")
+                             "--model-option may still set its training-only fields (" + ", ".join(TRAINING_FIELDS)
+                             + ") and turn on a new part (" + ", ".join(GROWABLE_FIELDS) + "=true), which starts "
+                             "at zero output")
     parser.add_argument("--cartesian", action="store_true", help="the Cartesian ablation (inputs/outputs in x, y)")
     parser.add_argument("--model-option", action="append", default=[], metavar="KEY=VALUE",
                         help="set any PolarisConfig field, e.g. refinement_stages=0 or attention=vanilla")

@@ -21,12 +21,19 @@ import pytorch_lightning as pl
 import torch
 from torch.utils.data import DataLoader, Subset
 
-from polaris_planner.checkpoints import DEFAULT_TRAINING_DATA_NOTE, PolarisCheckpoint, export_checkpoint, load_checkpoint
+from polaris_planner.checkpoints import (
+    DEFAULT_TRAINING_DATA_NOTE,
+    CheckpointError,
+    PolarisCheckpoint,
+    export_checkpoint,
+    load_checkpoint,
+)
 from polaris_planner.contract import collate
 from polaris_planner.evaluation.frames import scenario_files, split_by_scenario
 from polaris_planner.features.cache import CachedSampleDataset, SamplingConfig, build_cache
 from polaris_planner.features.config import AugmentationConfig, FeatureConfig
-from polaris_planner.model.config import TRAINING_FIELDS, PolarisConfig
+from polaris_planner.model.config import GROWABLE_FIELDS, TRAINING_FIELDS, PolarisConfig
+from polaris_planner.model.polaris import Polaris
 from polaris_planner.training.callbacks import Throughput, ThroughputMonitor
 from polaris_planner.training.head_health import HeadActivityMonitor
 from polaris_planner.training.lightning_module import PolarisLightningModule
@@ -67,7 +74,8 @@ class TrainRunConfig:
     resume: Optional[Path] = None
     init_weights: Optional[Path] = None  # start from these weights (and their configs), fresh schedule
     # With init_weights: values for the checkpoint's TRAINING_FIELDS (e.g. {"dropout": 0.0}), which do not
-    # change the parameters; every other network field comes from the checkpoint.
+    # change the parameters, and GROWABLE_FIELDS turned on (e.g. {"route_light_query": True}), whose new
+    # part starts at zero output; every other network field comes from the checkpoint.
     training_options: Dict[str, Any] = field(default_factory=dict)
     trainable: Tuple[str, ...] = ()  # top-level network parts to train, the rest frozen; empty: all
     # With init_weights: overwrite this refinement stage (1-based) with the one before it, e.g. 2 to
@@ -89,9 +97,10 @@ class TrainRunConfig:
                              "one from a checkpoint's weights: give one of them")
         if self.reseed_stage is not None and self.init_weights is None:
             raise ValueError("reseed_stage copies a trained refinement stage into the next one: it needs init_weights")
-        unknown = sorted(set(self.training_options) - set(TRAINING_FIELDS))
+        settable = TRAINING_FIELDS + tuple(GROWABLE_FIELDS)
+        unknown = sorted(set(self.training_options) - set(settable))
         if unknown:
-            raise ValueError(f"training_options may set only {', '.join(TRAINING_FIELDS)}; got {', '.join(unknown)}")
+            raise ValueError(f"training_options may set only {', '.join(settable)}; got {', '.join(unknown)}")
 
     @property
     def feature_cache(self) -> Path:
@@ -116,6 +125,24 @@ class TrainResult:
 def _subset(dataset: CachedSampleDataset, scenarios: Sequence[Path]) -> Subset:
     wanted = {str(p) for p in scenarios}
     return Subset(dataset, [i for i, e in enumerate(dataset.entries) if e["scenario"] in wanted])
+
+
+def load_growing(model: Polaris, initial: PolarisCheckpoint) -> List[str]:
+    """Load a checkpoint's weights into `model`, which may have parts the checkpoint lacks because a
+    GROWABLE_FIELDS switch was turned on; those keep their zero-output initialisation. Returns the grown
+    parts. Turning a switch off would drop trained weights, and any other mismatch is a broken
+    checkpoint: both are errors."""
+    config: PolarisConfig = model.config
+    dropped = [f for f in GROWABLE_FIELDS if getattr(initial.model_config, f) and not getattr(config, f)]
+    if dropped:
+        raise ValueError(f"{initial.path} was trained with {', '.join(dropped)} on; turning it off would drop "
+                         "trained weights")
+    grown = [part for f, part in GROWABLE_FIELDS.items() if getattr(config, f) and not getattr(initial.model_config, f)]
+    result = model.load_state_dict(initial.state_dict, strict=False)
+    stray = [k for k in result.missing_keys if k.split(".")[0] not in grown] + list(result.unexpected_keys)
+    if stray:
+        raise CheckpointError(f"{initial.path} does not fit the network: {', '.join(stray[:5])}")
+    return grown
 
 
 def prepare_data(config: TrainRunConfig, features: FeatureConfig) -> tuple[Subset, Subset]:
@@ -175,7 +202,8 @@ def train(config: TrainRunConfig) -> TrainResult:
     elif config.init_weights is not None:
         initial = load_checkpoint(config.init_weights)
         logger.info("starting from the weights of %s: network and feature configs come from it", config.init_weights)
-        for name, given, recorded, free in (("network", config.model, initial.model_config, TRAINING_FIELDS),
+        free_fields = TRAINING_FIELDS + tuple(GROWABLE_FIELDS)
+        for name, given, recorded, free in (("network", config.model, initial.model_config, free_fields),
                                             ("feature", config.features, initial.feature_config, ())):
             differing = [f.name for f in dataclasses.fields(recorded)
                          if f.name not in free and getattr(given, f.name, None) != getattr(recorded, f.name)]
@@ -194,8 +222,12 @@ def train(config: TrainRunConfig) -> TrainResult:
     if module is None:
         module = new_module(config, steps_per_epoch)
         if initial is not None:
-            module.model.load_state_dict(initial.state_dict, strict=True)
+            grown = load_growing(module.model, initial)
             module.metadata["initialised_from"] = str(initial.path)
+            if grown:
+                module.metadata["grown"] = ", ".join(grown)
+                logger.info("new part(s) %s start at zero output: the network first plans as %s does",
+                            ", ".join(grown), initial.path)
             if config.reseed_stage is not None:
                 module.model.reseed_refinement_stage(config.reseed_stage)
                 module.metadata["reseeded"] = f"refine{config.reseed_stage} from refine{config.reseed_stage - 1}"

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from polaris_planner.contract import TrafficLightState
+from polaris_planner.contract import MapElementType, TrafficLightState
 from polaris_planner.evaluation.probes import (
     ProbeConfig,
     distance_from_start,
@@ -29,8 +29,12 @@ SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "probe_behaviour.py"
 
 
 def _at_red(speed: float = 0.0):
-    """The ego on its route lane with that lane's light red (keypoint 30 m ahead), the other lane green."""
+    """The ego 5 m before a red-lit connector on its route; the other lane, off the route, is green."""
     sample = straight_sample(speed)
+    points = sample.map_points_xy.shape[1]
+    sample.map_points_xy[0, :, 0] = np.linspace(5.0, 80.0, points)
+    sample.map_keypoint_xy[0] = sample.map_points_xy[0, points // 2]
+    sample.map_type[0] = int(MapElementType.LANE_CONNECTOR)
     sample.map_traffic_light[:] = [int(TrafficLightState.RED), int(TrafficLightState.GREEN)]
     return sample
 
@@ -63,7 +67,7 @@ def test_stands_at_red_needs_a_standing_ego_and_a_red_on_its_route_ahead():
     off_route.map_on_route[:] = [False, True]
     assert not stands_at_red(off_route, stopped_speed=0.3)
     behind = _at_red()
-    behind.map_keypoint_xy[:, 0] = -5.0
+    behind.map_points_xy[:, :, 0] -= 90.0  # the red connector now starts 85 m behind the ego
     assert not stands_at_red(behind, stopped_speed=0.3)
 
 

@@ -75,7 +75,9 @@ def test_clip_gradients():
 
 
 def test_network_parts_name_every_child_of_the_network():
-    assert tuple(name for name, _ in Polaris(tiny_config()).named_children()) == NETWORK_PARTS
+    assert tuple(name for name, _ in Polaris(tiny_config(route_light_query=True)).named_children()) == NETWORK_PARTS
+    without = tuple(name for name, _ in Polaris(tiny_config()).named_children())
+    assert without == tuple(part for part in NETWORK_PARTS if part != "route_light")
 
 
 def test_restrict_trainable_freezes_the_other_parts_and_keeps_them_out_of_the_optimiser():

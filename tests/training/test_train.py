@@ -130,6 +130,27 @@ def test_init_weights_starts_a_new_run_from_a_checkpoint(tmp_path, capsys, caplo
     assert recorded == dataclasses.replace(tiny_model_config(), dropout=0.0, drop_path=0.0)
 
 
+def test_init_weights_may_grow_the_route_light_query_which_starts_at_zero(tmp_path, capsys, caplog):
+    data = tmp_path / "data"
+    write_scenarios(data, 2)
+    common = ["train", "--data", str(data), "--batch-size", "16", "--val-fraction", "0.5", "--no-progress", "--json",
+              "--warmup-epochs", "0", "--epochs", "1", "--max-steps", "1", "--cache", str(tmp_path / "cache")]
+    options = [arg for option in TINY_OPTIONS + ["route_light_query=false"] for arg in ("--model-option", option)]
+    first = _train(common + ["--out", str(tmp_path / "plain")] + options, capsys)
+    with caplog.at_level(logging.INFO, logger="polaris_planner.training.train"):
+        grown = _train(common + ["--out", str(tmp_path / "grown"), "--init-weights", first["exported"],
+                                 "--model-option", "route_light_query=true", "--trainable", "route_light"], capsys)
+    assert "new part(s) route_light start at zero output" in caplog.text
+    plain, continued = load_checkpoint(first["exported"]), load_checkpoint(grown["exported"])
+    assert continued.model_config == tiny_model_config(route_light_query=True)
+    assert continued.metadata["grown"] == "route_light"
+    added = sorted(set(continued.state_dict) - set(plain.state_dict))
+    assert added and all(key.startswith("route_light.") for key in added)
+    # only the new part trained: every other weight is the checkpoint's, and the new output layer left zero
+    assert all(torch.equal(continued.state_dict[k], plain.state_dict[k]) for k in plain.state_dict)
+    assert continued.state_dict["route_light.embed.2.weight"].abs().sum() > 0
+
+
 def test_training_options_must_be_training_only_fields(tmp_path):
     with pytest.raises(ValueError, match="training_options may set only dropout"):
         TrainRunConfig(data_dir=tmp_path, out_dir=tmp_path, training_options={"hidden_dim": 64})
