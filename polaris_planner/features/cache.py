@@ -31,11 +31,19 @@ import torch
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
-from polaris_planner.contract import CONTRACT_VERSION, ContractError, PolarisSample, collate, sample_from_dict
+from polaris_planner.contract import (
+    CONTRACT_VERSION,
+    ContractError,
+    PolarisSample,
+    TrafficLightState,
+    collate,
+    sample_from_dict,
+)
 from polaris_planner.features.augment import augment_sample
 from polaris_planner.features.builder import build_sample
 from polaris_planner.features.config import AugmentationConfig, FeatureConfig
 from polaris_planner.features.from_scenario import snapshot_from_scenario
+from polaris_planner.model.inputs import route_light_ahead
 from polaris_planner.scene.schema import Scenario
 from polaris_planner.scene.storage import load_scenario
 
@@ -59,16 +67,28 @@ class CacheError(RuntimeError):
 @dataclass(frozen=True)
 class SamplingConfig:
     """Which steps of a scenario become samples: every `stride` steps among those with a full history
-    and future, or (when `samples_per_scenario` is set) that many steps spread evenly over them."""
+    and future, or (when `samples_per_scenario` is set) that many steps spread evenly over them.
+
+    With `light_stride`, also every `light_stride` steps at which the ego stands (below
+    `standing_speed`) before a light that governs its route (`model.inputs.route_light_ahead`). Those
+    are the moments at which a plan must follow the light, and they are rare: at one sample a second,
+    0.8 % of the generated training frames stand within 12 m of a stop line at green, the frames right
+    after a light turned green at which the expert starts."""
 
     stride: int = 10  # ours: one sample per second of log
     samples_per_scenario: Optional[int] = None
+    light_stride: Optional[int] = None  # ours: None = no extra samples at lights
+    standing_speed: float = 0.3  # m/s: the ego stands below this (ours)
 
     def __post_init__(self) -> None:
         if self.stride < 1:
             raise ValueError(f"SamplingConfig.stride must be >= 1, got {self.stride}")
         if self.samples_per_scenario is not None and self.samples_per_scenario < 1:
             raise ValueError(f"SamplingConfig.samples_per_scenario must be >= 1, got {self.samples_per_scenario}")
+        if self.light_stride is not None and self.light_stride < 1:
+            raise ValueError(f"SamplingConfig.light_stride must be >= 1 or None, got {self.light_stride}")
+        if self.standing_speed <= 0:
+            raise ValueError(f"SamplingConfig.standing_speed must be > 0, got {self.standing_speed}")
 
     def steps(self, num_steps: int, config: FeatureConfig) -> List[int]:
         first, last = config.history_steps, num_steps - 1 - config.future_steps
@@ -77,6 +97,21 @@ class SamplingConfig:
         if self.samples_per_scenario is not None:
             return sorted({int(s) for s in np.linspace(first, last, self.samples_per_scenario).round()})
         return list(range(first, last + 1, self.stride))
+
+    def light_candidate_steps(self, num_steps: int, config: FeatureConfig) -> List[int]:
+        """Steps to test for an ego standing at a light: every `light_stride` steps, the regular ones
+        left out (empty without `light_stride`)."""
+        if self.light_stride is None:
+            return []
+        first, last = config.history_steps, num_steps - 1 - config.future_steps
+        regular = set(self.steps(num_steps, config))
+        return [step for step in range(first, last + 1, self.light_stride) if step not in regular]
+
+    def stands_at_light(self, sample: PolarisSample) -> bool:
+        """The ego stands and a light with a known state governs its route ahead."""
+        speed = float(np.linalg.norm(sample.agent_history_velocity[0, -1]))
+        state, _ = route_light_ahead(collate([sample]))
+        return speed < self.standing_speed and int(state[0]) != int(TrafficLightState.UNKNOWN)
 
 
 @dataclass
@@ -162,10 +197,14 @@ def _cache_scenario(task: _Task) -> Dict[str, Any]:
                              f"history and {task.config.future_steps} future steps")
         folder.mkdir(parents=True, exist_ok=True)
         entries = []
-        for step in steps:
+        at_lights = task.sampling.light_candidate_steps(scenario.num_steps, task.config)
+        for step in sorted(steps + at_lights):
             snapshot = snapshot_from_scenario(scenario, step, task.config.history_steps, task.config.future_steps)
+            sample = build_sample(snapshot, task.config)
+            if step not in steps and not task.sampling.stands_at_light(sample):
+                continue
             name = folder / f"{step:05d}.npz"
-            _save_sample(name, build_sample(snapshot, task.config), task.compress)
+            _save_sample(name, sample, task.compress)
             entries.append({"file": str(name.relative_to(task.out_dir)), "scenario": str(path),
                             "token": scenario.metadata.token, "step": step})
         _write_json(done, {"entries": entries})

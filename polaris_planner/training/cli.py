@@ -100,6 +100,9 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     parser.add_argument("--cache-workers", type=int, default=1, help="processes that build the feature cache")
     parser.add_argument("--sample-stride", type=int, default=SamplingConfig().stride,
                         help="steps between cached samples of a scenario (10 = one per second)")
+    parser.add_argument("--light-stride", type=int, default=None,
+                        help="also cache every this many steps at which the ego stands before a light on its "
+                             "route (rare moments at which the plan must follow the light); default: none")
     start = parser.add_mutually_exclusive_group()
     start.add_argument("--resume", default=None, help="a training checkpoint, or 'last' for <out>/checkpoints/last.ckpt")
     start.add_argument("--init-weights", type=Path, default=None,
@@ -155,7 +158,7 @@ def _train(args: argparse.Namespace) -> int:
     config = TrainRunConfig(
         data_dir=args.data, out_dir=args.out, cache_dir=args.cache, model=model,
         features=apply_overrides(FeatureConfig(), args.feature_option),
-        sampling=SamplingConfig(stride=args.sample_stride),
+        sampling=SamplingConfig(stride=args.sample_stride, light_stride=args.light_stride),
         augmentation=AugmentationConfig(perturb_probability=args.perturb_prob,
                                         history_dropout_probability=args.history_dropout,
                                         perturb_history=args.perturb_history),

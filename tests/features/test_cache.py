@@ -19,6 +19,7 @@ from polaris_planner.features.cache import (
     read_index,
 )
 from polaris_planner.scene.storage import save_scenario
+from polaris_planner.worlds import generate_scenario
 from tests.features.scenes import intersection_scenario, load_pickled_scenario
 
 CONFIG = FeatureConfig(max_agents=6, max_map_elements=20)
@@ -136,6 +137,27 @@ def test_sampling_steps():
     assert SamplingConfig().steps(90, config) == []
     with pytest.raises(ValueError, match="stride"):
         SamplingConfig(stride=0)
+    assert SamplingConfig(stride=10).light_candidate_steps(121, config) == []
+    assert SamplingConfig(stride=10, light_stride=4).light_candidate_steps(121, config) == [24, 28, 32, 36]
+    with pytest.raises(ValueError, match="light_stride"):
+        SamplingConfig(light_stride=0)
+
+
+def test_light_stride_adds_exactly_the_steps_that_stand_at_a_light(tmp_path):
+    """A start from a red light: the extra samples are the standing steps before it, and only those."""
+    scenario = generate_scenario("starting_straight_traffic_light_intersection_traversal", 0)
+    path = save_scenario(scenario, tmp_path / "start.polaris.npz")
+    config, sampling = FeatureConfig(), SamplingConfig(stride=40, light_stride=5)
+    summary = build_cache([path], tmp_path / "cache", config, sampling, progress=False)
+    dataset = CachedSampleDataset(tmp_path / "cache", expected_config=config)
+    cached = {entry["step"]: item for item, entry in enumerate(dataset.entries)}
+    regular = sampling.steps(scenario.num_steps, config)
+    assert set(regular) <= set(cached) and summary.num_samples == len(cached)
+    standing = [step for step in sampling.light_candidate_steps(scenario.num_steps, config)
+                if sampling.stands_at_light(build_sample(snapshot_from_scenario(scenario, step), config))]
+    assert standing, "the ego of a start from a red light stands at it for a while"
+    assert sorted(set(cached) - set(regular)) == standing
+    _equal(dataset[cached[standing[0]]], build_sample(snapshot_from_scenario(scenario, standing[0]), config))
 
 
 def test_default_loader_reads_scenario_files(tmp_path):
