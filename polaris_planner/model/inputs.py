@@ -102,6 +102,9 @@ def route_light_ahead(batch: PolarisBatch) -> tuple[Tensor, Tensor]:
     there is none. Lights are per connector, so every segment of one carries its state; the nearest
     entry ahead is the next stop line, or the connector segment ahead while crossing.
     """
+    rows = torch.arange(batch.map_valid.shape[0], device=batch.map_valid.device)
+    if batch.map_valid.shape[1] == 0:  # no map element at all (a map without lanes nearby)
+        return torch.full_like(rows, int(TrafficLightState.UNKNOWN)), batch.map_points_xy.new_zeros(rows.shape[0], 2)
     first = batch.map_points_valid.to(torch.uint8).argmax(dim=-1)  # (B, M): index of the first valid point
     entry = torch.gather(batch.map_points_xy, 2, first[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]
     has_point = batch.map_points_valid.any(dim=-1)
@@ -111,7 +114,6 @@ def route_light_ahead(batch: PolarisBatch) -> tuple[Tensor, Tensor]:
     distance = torch.where(candidate, entry.norm(dim=-1), torch.inf)
     nearest = distance.argmin(dim=-1)  # (B,)
     found = candidate.any(dim=-1)
-    rows = torch.arange(state.shape[0], device=state.device)
     chosen_state = torch.where(found, state[rows, nearest], int(TrafficLightState.UNKNOWN))
     chosen_entry = torch.where(found[:, None], entry[rows, nearest], 0.0)
     return chosen_state, chosen_entry

@@ -58,6 +58,10 @@ def test_the_entry_is_the_first_valid_point_and_no_light_reads_unknown_at_the_or
     state, entry = route_light_ahead(collate([sample]))
     assert state.tolist() == [RED]
     np.testing.assert_allclose(entry.numpy(), [[0.5, 0.0]])
+    no_map = empty_sample(1, 0, 3, 4, 5)
+    no_map.agent_valid[0] = True
+    state, entry = route_light_ahead(collate([no_map]))
+    assert state.tolist() == [UNKNOWN] and entry.tolist() == [[0.0, 0.0]]
     none = _elements(entries=[(10.0, 0.0)], on_route=[False], lights=[RED])
     features = route_light_features(collate([none, sample]), num_states=4, distance_scale=50.0)
     np.testing.assert_allclose(features.numpy(), [[1, 0, 0, 0, 0.0, 0.0], [0, 0, 0, 1, 0.01, 0.0]])
