@@ -17,7 +17,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Dict, List
+from typing import Dict, List, Tuple
 
 import torch
 from tqdm import tqdm
@@ -49,14 +49,15 @@ def run(args: argparse.Namespace) -> Dict[str, dict]:
     torch.set_num_threads(args.threads)
     config = ProbeConfig(offset_m=args.offset_m, offset_rad=args.offset_rad, ego_history_steps=args.ego_history_steps)
     results: Dict[str, dict] = {}
-    frames: Dict[FeatureConfig, List[PolarisSample]] = {}  # checkpoints with the same features share them
+    # checkpoints with the same features share their frames: all of them, and those standing at a red light
+    frames: Dict[FeatureConfig, Tuple[List[PolarisSample], List[PolarisSample]]] = {}
     for path in args.checkpoint or [str(DEFAULT_CHECKPOINT)]:
         model, checkpoint = load_model(path)
         model.float()
         if checkpoint.feature_config not in frames:
-            frames[checkpoint.feature_config] = _frames(Path(args.data), checkpoint.feature_config, args.frame_interval)
-        samples = frames[checkpoint.feature_config]
-        at_red = [s for s in samples if stands_at_red(s, config.stopped_speed)]
+            samples = _frames(Path(args.data), checkpoint.feature_config, args.frame_interval)
+            frames[checkpoint.feature_config] = samples, [s for s in samples if stands_at_red(s, config.stopped_speed)]
+        samples, at_red = frames[checkpoint.feature_config]
         results[path] = {
             "light": light_response(model, _spread(at_red, args.light_frames), config),
             "drift": drift_response(model, _spread(samples, args.drift_frames), config),

@@ -23,10 +23,10 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import torch
 
-from polaris_planner.contract import PolarisSample, TrafficLightState, collate
+from polaris_planner.contract import PolarisSample, TrafficLightState
 from polaris_planner.evaluation.inference import predict_modes
 from polaris_planner.features.augment import drop_ego_history, perturb_ego
-from polaris_planner.model.inputs import route_light_ahead
+from polaris_planner.model.inputs import standing_route_light
 from polaris_planner.scene.schema import DT
 
 STAGES = ("proposal", "refined")
@@ -66,10 +66,8 @@ def with_lights(sample: PolarisSample, old: TrafficLightState, new: TrafficLight
 
 def stands_at_red(sample: PolarisSample, stopped_speed: float) -> bool:
     """The ego stands (current speed below `stopped_speed`) and the light that governs its route ahead
-    is red, as the network's route-light query reads it (`model.inputs.route_light_ahead`)."""
-    speed = float(np.linalg.norm(sample.agent_history_velocity[0, -1]))
-    state, _ = route_light_ahead(collate([sample]))
-    return speed < stopped_speed and int(state[0]) == int(TrafficLightState.RED)
+    is red, as the network's route-light query reads it (`model.inputs.standing_route_light`)."""
+    return standing_route_light(sample, stopped_speed) == TrafficLightState.RED
 
 
 def distance_from_start(xy: np.ndarray) -> np.ndarray:

@@ -43,7 +43,7 @@ from polaris_planner.features.augment import augment_sample
 from polaris_planner.features.builder import build_sample
 from polaris_planner.features.config import AugmentationConfig, FeatureConfig
 from polaris_planner.features.from_scenario import snapshot_from_scenario
-from polaris_planner.model.inputs import route_light_ahead
+from polaris_planner.model.inputs import standing_route_light
 from polaris_planner.scene.schema import Scenario
 from polaris_planner.scene.storage import load_scenario
 
@@ -109,9 +109,7 @@ class SamplingConfig:
 
     def stands_at_light(self, sample: PolarisSample) -> bool:
         """The ego stands and a light with a known state governs its route ahead."""
-        speed = float(np.linalg.norm(sample.agent_history_velocity[0, -1]))
-        state, _ = route_light_ahead(collate([sample]))
-        return speed < self.standing_speed and int(state[0]) != int(TrafficLightState.UNKNOWN)
+        return standing_route_light(sample, self.standing_speed) not in (None, TrafficLightState.UNKNOWN)
 
 
 @dataclass
@@ -200,8 +198,12 @@ def _cache_scenario(task: _Task) -> Dict[str, Any]:
         at_lights = task.sampling.light_candidate_steps(scenario.num_steps, task.config)
         for step in sorted(steps + at_lights):
             snapshot = snapshot_from_scenario(scenario, step, task.config.history_steps, task.config.future_steps)
+            extra = step not in steps
+            # a moving ego is no extra sample: skip its feature building (the speed is frame-independent)
+            if extra and float(np.linalg.norm(snapshot.ego.velocity[-1])) >= task.sampling.standing_speed:
+                continue
             sample = build_sample(snapshot, task.config)
-            if step not in steps and not task.sampling.stands_at_light(sample):
+            if extra and not task.sampling.stands_at_light(sample):
                 continue
             name = folder / f"{step:05d}.npz"
             _save_sample(name, sample, task.compress)

@@ -8,11 +8,13 @@ invalid steps or points are zeroed here, so padding values in the batch never re
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
+import numpy as np
 import torch
 from torch import Tensor
 
-from polaris_planner.contract import PolarisBatch, TrafficLightState
+from polaris_planner.contract import PolarisBatch, PolarisSample, TrafficLightState, collate
 from polaris_planner.geometry.polar import (
     cartesian_to_polar,
     heading_to_unit,
@@ -117,6 +119,15 @@ def route_light_ahead(batch: PolarisBatch) -> tuple[Tensor, Tensor]:
     chosen_state = torch.where(found, state[rows, nearest], int(TrafficLightState.UNKNOWN))
     chosen_entry = torch.where(found[:, None], entry[rows, nearest], 0.0)
     return chosen_state, chosen_entry
+
+
+def standing_route_light(sample: PolarisSample, standing_speed: float) -> Optional[TrafficLightState]:
+    """The route light (`route_light_ahead`) of one sample whose ego stands (current speed below
+    `standing_speed`), UNKNOWN where none governs its route; None while the ego moves."""
+    if float(np.linalg.norm(sample.agent_history_velocity[0, -1])) >= standing_speed:
+        return None
+    state, _ = route_light_ahead(collate([sample]))
+    return TrafficLightState(int(state[0]))
 
 
 def route_light_features(batch: PolarisBatch, num_states: int, distance_scale: float) -> Tensor:
