@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,7 +65,7 @@ class TrainRunConfig:
     val_fraction: float = 0.1
     split_seed: int = 0
     seed: int = 0
-    max_time_s: Optional[float] = None  # stop after this much wall time (the schedule still uses epochs)
+    max_time_s: Optional[float] = None  # stop after this much wall time (the schedule still spans all epochs)
     max_steps: int = -1  # -1: no step limit (tests and smoke runs set one)
     threads: Optional[int] = None
     loader_workers: int = 0
@@ -218,7 +217,7 @@ def train(config: TrainRunConfig) -> TrainResult:
         config.features = initial.feature_config
         features = config.features
     train_set, val_set = prepare_data(config, features)
-    steps_per_epoch = math.ceil(len(train_set) / config.batch_size)
+    steps_per_epoch = max(len(train_set) // config.batch_size, 1)  # the loader drops a short last batch
     if module is None:
         module = new_module(config, steps_per_epoch)
         if initial is not None:
@@ -259,8 +258,12 @@ def train(config: TrainRunConfig) -> TrainResult:
     callbacks: List[pl.Callback] = [best, throughput, heads, pl.callbacks.LearningRateMonitor(logging_interval="step")]
     if config.progress:
         callbacks.append(pl.callbacks.TQDMProgressBar(refresh_rate=1))
+    # Training runs the schedule's steps, not a count of epochs: a session stopped by max_time or max_steps in
+    # the middle of an epoch resumes with the remaining steps (on a fresh shuffle) instead of ending there.
+    schedule_steps = module.optim_config.total_steps
     trainer = pl.Trainer(
-        accelerator="auto", devices=1, max_epochs=config.epochs, max_steps=config.max_steps,
+        accelerator="auto", devices=1, max_epochs=-1,
+        max_steps=min(config.max_steps, schedule_steps) if config.max_steps > 0 else schedule_steps,
         max_time={"seconds": config.max_time_s} if config.max_time_s else None,
         logger=[pl.loggers.CSVLogger(config.out_dir, name="csv"), pl.loggers.TensorBoardLogger(config.out_dir, name="tensorboard")],
         callbacks=callbacks, enable_progress_bar=config.progress, default_root_dir=config.out_dir,

@@ -14,6 +14,7 @@ from polaris_planner.checkpoints import load_checkpoint
 from polaris_planner.features.config import FeatureConfig
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.training.cli import add_train_parser, apply_overrides, model_config_from_args
+from polaris_planner.training.optim import OptimConfig
 from polaris_planner.training.train import TrainRunConfig
 from tests.training.synthetic import tiny_model_config, write_scenarios
 
@@ -59,6 +60,23 @@ def test_train_caches_once_logs_checkpoints_exports_and_resumes(tmp_path, capsys
     assert last["global_step"] == 4  # 2 steps per epoch, two epochs in all
     assert resumed["samples_seen"] == 32  # the resumed session only ran the second epoch
     assert sorted(p.stat().st_mtime_ns for p in (out / "feature_cache" / "samples").rglob("*.npz")) == cache_files
+
+
+def test_a_run_stopped_inside_an_epoch_resumes_with_the_remaining_steps(tmp_path, capsys):
+    data, out = tmp_path / "data", tmp_path / "run"
+    write_scenarios(data, 3)
+    common = ["train", "--data", str(data), "--out", str(out), "--batch-size", "16", "--val-fraction", "0.34",
+              "--no-progress", "--json", "--warmup-epochs", "0", "--epochs", "2"]
+    for option in TINY_OPTIONS:
+        common += ["--model-option", option]
+    first = _train(common + ["--max-steps", "3"], capsys)  # 2 steps per epoch: stops inside the second
+    assert torch.load(first["last_checkpoint"], weights_only=True)["global_step"] == 3
+    resumed = _train(common + ["--resume", "last"], capsys)
+    last = torch.load(resumed["last_checkpoint"], weights_only=True)
+    assert last["global_step"] == 4  # the schedule's four steps in all, not one more epoch nor none
+    assert resumed["samples_seen"] == 16
+    optimiser = last["optimizer_states"][0]["param_groups"][0]
+    assert optimiser["lr"] == pytest.approx(optimiser["initial_lr"] * OptimConfig().min_lr_ratio)
 
 
 def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys):
