@@ -1,10 +1,11 @@
-"""The shipped checkpoint is alive and turns with the road.
+"""The shipped checkpoint is alive, turns with the road, and starts when its light turns green.
 
 The shipped checkpoint (run L) fails these checks, a known defect: its last refinement stage's theta
 head has died, so its refined modes point straight ahead (|theta| <= 0.033 rad) in every turn while
 the proposals turn, and the held-out averages hide it because most frames drive straight. Run N, which
 reseeded that stage and passes these checks, drove worse in closed loop and is not shipped
-(docs/training.md). The tests are strict expected failures: they turn red the day a shipped checkpoint
+(docs/training.md). Run L does not read the lights either: standing at a red light, it plans no
+further when the light is turned green (docs/planner.md). The tests are strict expected failures: they turn red the day a shipped checkpoint
 passes them, so that this note is removed with the defect.
 """
 
@@ -17,10 +18,12 @@ import torch
 from polaris_planner.checkpoints import DEFAULT_CHECKPOINT, load_model
 from polaris_planner.contract import collate
 from polaris_planner.evaluation.frames import scenario_frames
+from polaris_planner.evaluation.probes import ProbeConfig, light_response
 from polaris_planner.training.head_health import HiddenUnitRecorder, output_head_layers
 from polaris_planner.worlds import generate_scenario
 
-KNOWN_DEFECT = "run L's last refinement stage has a dead theta head and does not turn (docs/training.md)"
+KNOWN_DEFECT = ("run L's last refinement stage has a dead theta head and does not turn, and L does not read the "
+                "traffic lights (docs/training.md, docs/planner.md)")
 pytestmark = [
     pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="the shipped checkpoint is not installed"),
     pytest.mark.xfail(strict=True, reason=KNOWN_DEFECT),
@@ -29,6 +32,12 @@ pytestmark = [
 # The demo's two turns from a standstill (its default seeds); both turn by more than 60 degrees.
 TURNS = {"starting_left_turn": 2, "starting_right_turn": 3}
 MIN_TURN_DEGREES = 30.0
+
+# Frames where the ego stands at a red light, just before it turns green (the probe's frames), from
+# these seeds of the light scenario; from there the expert covers about 5.5 m in 4 s.
+LIGHT_SCENARIO, LIGHT_SEEDS = "starting_straight_traffic_light_intersection_traversal", range(4)
+LIGHT_HORIZON_S = 4.0
+MIN_GREEN_OVER_RED = 1.2  # the top refined mode must plan at least 20 % further on green
 
 
 @pytest.fixture(scope="module")
@@ -60,3 +69,14 @@ def test_the_planned_mode_of_the_last_stage_turns(turning_run, scenario_type, si
     endpoints = last.cartesian[torch.arange(len(top)), top, -1].numpy()
     angles = np.degrees(np.arctan2(endpoints[:, 1], endpoints[:, 0]))
     assert (sign * angles).max() >= MIN_TURN_DEGREES
+
+
+def test_standing_at_red_the_planned_mode_goes_further_when_the_light_turns_green():
+    model, checkpoint = load_model(DEFAULT_CHECKPOINT)
+    model.float()
+    samples = [frame.sample for seed in LIGHT_SEEDS
+               for frame in scenario_frames(generate_scenario(LIGHT_SCENARIO, seed), checkpoint.feature_config)]
+    response = light_response(model, samples, ProbeConfig(horizons_s=(LIGHT_HORIZON_S,)))
+    assert response["frames"] >= len(LIGHT_SEEDS)
+    red, green = response["red"]["refined"][0], response["red_to_green"]["refined"][0]
+    assert green >= MIN_GREEN_OVER_RED * red, f"{green:.2f} m on green against {red:.2f} m on red"
