@@ -36,13 +36,19 @@ def _train(argv, capsys) -> dict:
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
 
-def test_train_caches_once_logs_checkpoints_exports_and_resumes(tmp_path, capsys):
-    data, out = tmp_path / "data", tmp_path / "run"
-    write_scenarios(data, 3)
-    common = ["train", "--data", str(data), "--out", str(out), "--batch-size", "16", "--val-fraction", "0.34",
-              "--no-progress", "--json", "--warmup-epochs", "1", "--epochs", "2"]
+def _two_epoch_run(tmp_path, warmup_epochs: int) -> list:
+    """Arguments of a tiny two-epoch run on three scenarios: 32 training samples, 2 steps per epoch."""
+    write_scenarios(tmp_path / "data", 3)
+    argv = ["train", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "run"), "--batch-size", "16",
+            "--val-fraction", "0.34", "--no-progress", "--json", "--warmup-epochs", str(warmup_epochs), "--epochs", "2"]
     for option in TINY_OPTIONS:
-        common += ["--model-option", option]
+        argv += ["--model-option", option]
+    return argv
+
+
+def test_train_caches_once_logs_checkpoints_exports_and_resumes(tmp_path, capsys):
+    out = tmp_path / "run"
+    common = _two_epoch_run(tmp_path, warmup_epochs=1)
     first = _train(common + ["--max-steps", "2"], capsys)
     assert first["train_samples"] == 32 and first["val_samples"] == 16  # 16 one-second samples per scenario
     assert first["samples_seen"] == 32 and first["samples_per_s"] > 0
@@ -63,12 +69,7 @@ def test_train_caches_once_logs_checkpoints_exports_and_resumes(tmp_path, capsys
 
 
 def test_a_run_stopped_inside_an_epoch_resumes_with_the_remaining_steps(tmp_path, capsys):
-    data, out = tmp_path / "data", tmp_path / "run"
-    write_scenarios(data, 3)
-    common = ["train", "--data", str(data), "--out", str(out), "--batch-size", "16", "--val-fraction", "0.34",
-              "--no-progress", "--json", "--warmup-epochs", "0", "--epochs", "2"]
-    for option in TINY_OPTIONS:
-        common += ["--model-option", option]
+    common = _two_epoch_run(tmp_path, warmup_epochs=0)
     first = _train(common + ["--max-steps", "3"], capsys)  # 2 steps per epoch: stops inside the second
     assert torch.load(first["last_checkpoint"], weights_only=True)["global_step"] == 3
     resumed = _train(common + ["--resume", "last"], capsys)
