@@ -217,7 +217,12 @@ def train(config: TrainRunConfig) -> TrainResult:
         config.features = initial.feature_config
         features = config.features
     train_set, val_set = prepare_data(config, features)
-    steps_per_epoch = max(len(train_set) // config.batch_size, 1)  # the loader drops a short last batch
+    loader_args: Dict[str, Any] = dict(batch_size=config.batch_size, collate_fn=collate, num_workers=config.loader_workers,
+                                       persistent_workers=config.loader_workers > 0)
+    # a short last batch is dropped unless it is the only one
+    train_loader = DataLoader(train_set, shuffle=True, drop_last=len(train_set) > config.batch_size, **loader_args)
+    val_loader = DataLoader(val_set, shuffle=False, **loader_args) if len(val_set) else None
+    steps_per_epoch = len(train_loader)
     if module is None:
         module = new_module(config, steps_per_epoch)
         if initial is not None:
@@ -245,10 +250,6 @@ def train(config: TrainRunConfig) -> TrainResult:
         total = sum(p.numel() for p in module.model.parameters())
         logger.info("training only %s (%d of %d parameters); the rest of the network is frozen",
                     ", ".join(module.optim_config.trainable), trained, total)
-    loader_args: Dict[str, Any] = dict(batch_size=config.batch_size, collate_fn=collate, num_workers=config.loader_workers,
-                                       persistent_workers=config.loader_workers > 0)
-    train_loader = DataLoader(train_set, shuffle=True, drop_last=len(train_set) > config.batch_size, **loader_args)
-    val_loader = DataLoader(val_set, shuffle=False, **loader_args) if len(val_set) else None
     checkpoint_dir = config.out_dir / CHECKPOINT_DIR
     best = pl.callbacks.ModelCheckpoint(
         dirpath=checkpoint_dir, filename="best-epoch{epoch:03d}", monitor=BEST_METRIC if val_loader else None,
