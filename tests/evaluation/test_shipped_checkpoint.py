@@ -3,8 +3,9 @@
 The shipped checkpoint (run L) fails these checks, a known defect: its last refinement stage's theta
 head has died, so its refined modes point straight ahead (|theta| <= 0.033 rad) in every turn while
 the proposals turn, and the held-out averages hide it because most frames drive straight. Run N, which
-reseeded that stage and passes these checks, drove worse in closed loop and is not shipped
-(docs/training.md). Run L does not read the lights either: standing at a red light, it plans no
+reseeded that stage and passes the head and turn checks, drove worse in closed loop and is not shipped
+(docs/training.md). Run S passed all four and drove better in two of the three challenges, but its weights
+were lost before it was shipped. Run L does not read the lights either: standing at a red light, it plans no
 further when the light is turned green (docs/planner.md). The tests are strict expected failures: they turn red the day a shipped checkpoint
 passes them, so that this note is removed with the defect.
 """
