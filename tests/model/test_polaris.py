@@ -110,6 +110,7 @@ def test_invalid_history_steps_and_points_are_ignored():
 
 
 def test_gradients_reach_every_parameter():
+    torch.manual_seed(0)  # the initialisation must not depend on the tests that ran before
     config = tiny_config(refinement_stages=2)
     model = Polaris(config).train()
     samples = scene_samples(config, 4, agents=8, elements=12)
@@ -122,8 +123,14 @@ def test_gradients_reach_every_parameter():
     torch.manual_seed(0)
     loss = PolarisObjective(config)(model(batch), batch)["loss"]
     loss.backward()
-    dead = [n for n, p in model.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
+    # A score head's output bias is shared by the modes, and the cross-entropy over modes does not change
+    # when every logit shifts: its gradient is zero but for rounding (and sometimes exactly zero).
+    shift_invariant = {n for n, _ in model.named_parameters() if n.endswith("head.score.2.bias")}
+    assert len(shift_invariant) == 1 + config.refinement_stages
+    dead = [n for n, p in model.named_parameters()
+            if n not in shift_invariant and (p.grad is None or not torch.any(p.grad != 0))]
     assert not dead, dead
+    assert all(model.get_parameter(n).grad.abs().max() < 1e-5 for n in shift_invariant)
     assert all(torch.isfinite(p.grad).all() for p in model.parameters())
 
 
