@@ -1,13 +1,9 @@
 """The shipped checkpoint is alive, turns with the road, and starts when its light turns green.
 
-The shipped checkpoint (run L) fails these checks, a known defect: its last refinement stage's theta
-head has died, so its refined modes point straight ahead (|theta| <= 0.033 rad) in every turn while
-the proposals turn, and the held-out averages hide it because most frames drive straight. Run N, which
-reseeded that stage and passes the head and turn checks, drove worse in closed loop and is not shipped
-(docs/training.md). Run S passed all four and drove better in two of the three challenges, but its weights
-were lost before it was shipped. Run L does not read the lights either: standing at a red light, it plans no
-further when the light is turned green (docs/planner.md). The tests are strict expected failures: they turn red the day a shipped checkpoint
-passes them, so that this note is removed with the defect.
+Held-out averages hide all three failures, because most frames drive straight and few stand at a light:
+run L, shipped before run V, had a dead theta head in its last refinement stage (its refined modes
+pointed straight ahead in every turn) and planned no further at a red light turned green
+(docs/training.md, docs/planner.md). These checks keep a checkpoint with such a defect from being shipped.
 """
 
 from __future__ import annotations
@@ -23,12 +19,7 @@ from polaris_planner.evaluation.probes import ProbeConfig, light_response
 from polaris_planner.training.head_health import HiddenUnitRecorder, output_head_layers
 from polaris_planner.worlds import generate_scenario
 
-KNOWN_DEFECT = ("run L's last refinement stage has a dead theta head and does not turn, and L does not read the "
-                "traffic lights (docs/training.md, docs/planner.md)")
-pytestmark = [
-    pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="the shipped checkpoint is not installed"),
-    pytest.mark.xfail(strict=True, reason=KNOWN_DEFECT),
-]
+pytestmark = pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="the shipped checkpoint is not installed")
 
 # The demo's two turns from a standstill (its default seeds); both turn by more than 60 degrees.
 TURNS = {"starting_left_turn": 2, "starting_right_turn": 3}
