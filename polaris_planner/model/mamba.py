@@ -17,19 +17,22 @@ Inputs at invalid steps never reach valid outputs, but must be finite for parame
 
 Backends: on CUDA with `mamba_ssm` importable, the fused `selective_scan_fn` (and `causal_conv1d_fn`
 when importable) run the scan and convolution, fed the already-masked delta with
-`delta_softplus=False` so masking is identical; everywhere else a vectorised pure-PyTorch scan runs.
+`delta_softplus=False` so masking is identical; on CPU without a gradient to record, the compiled scan
+of `polaris_planner.kernels` when it is available; everywhere else a vectorised pure-PyTorch scan runs.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from typing import Callable, List, Optional, Tuple
+from typing import Any, Callable, List, Optional, Tuple
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
+
+from polaris_planner.kernels import fused_inference
 
 ScanFn = Callable[..., Tensor]
 ConvFn = Callable[..., Tensor]
@@ -190,6 +193,15 @@ def _selective_scan_torch(u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: T
     return torch.addcmul(y, u_t, D.unsqueeze(1)).transpose(0, 1)
 
 
+def _selective_scan_fused(kernels: Any, u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: Tensor, D: Tensor) -> Tensor:
+    """Same contract as `_selective_scan_torch`, one compiled CPU kernel for inference
+    (`polaris_planner.kernels`): the state of each sequence stays in cache through all steps."""
+    return kernels.selective_scan(
+        u.contiguous(), delta.contiguous(), A.transpose(1, 2).contiguous(), Bm.contiguous(), Cm.contiguous(),
+        D.contiguous(),
+    )
+
+
 def _selective_scan_cuda(
     scan_fn: ScanFn, u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: Tensor, D: Tensor
 ) -> Tensor:
@@ -341,8 +353,13 @@ class Mamba(nn.Module):
         A = -torch.exp(torch.stack(a_logs))
         D = torch.stack(skips)
 
-        scan = functools.partial(_selective_scan_cuda, scan_fn) if scan_fn is not None else _selective_scan_torch
-        y = scan(u, delta, A, Bm, Cm, D)
+        if scan_fn is not None:
+            y = _selective_scan_cuda(scan_fn, u, delta, A, Bm, Cm, D)
+        else:
+            kernels = fused_inference(u, delta, A, Bm, Cm, D)
+            y = (_selective_scan_torch if kernels is None else functools.partial(_selective_scan_fused, kernels))(
+                u, delta, A, Bm, Cm, D
+            )
         y = y[0] + y[1].flip(0) if both else y[0]  # [L, B, d]
         y = y * F.silu(z)
         if invalid is not None:

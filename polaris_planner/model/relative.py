@@ -26,13 +26,14 @@ Parameter names and shapes are those of a plain implementation (`proj_memory.0`,
 from __future__ import annotations
 
 import math
-from typing import List, Optional, Tuple
+from typing import Any, List, Optional, Tuple
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
+from polaris_planner.kernels import fused_inference
 from polaris_planner.model.blocks import mlp
 
 
@@ -92,16 +93,22 @@ class RelativeAttentionLayer(nn.Module):
         # Key projection folded into the query: per-head queries in memory space (B, Q, H, D).
         q_mem = torch.einsum("bqhc,hcd->bqhd", q, w_k.view(h, dh, d))
         mask = None if key_valid is None else ~key_valid[:, None, :, None]  # (B, 1, N, 1)
+        kernels = fused_inference(query, key, *edges)
         contexts, weight_sums, new_edges = [], [], []
         for rows, edge in zip(blocks, edges):
             memory = torch.matmul(edge, w_edge_t)  # the one per-pair projection
-            memory += key_term
-            memory += query_term[:, rows]
-            memory = self.proj_memory[2](self.proj_memory[1](memory))
-            if self.update_edge:
-                update = self.proj_edge(memory)
-                update += edge
-                new_edges.append(self.norm_edge(update))
+            if kernels is not None:
+                self._memory_fused(kernels, memory, key_term, query_term[:, rows])
+                if self.update_edge:
+                    new_edges.append(self._edge_update_fused(kernels, memory, edge))
+            else:
+                memory += key_term
+                memory += query_term[:, rows]
+                memory = self.proj_memory[2](self.proj_memory[1](memory))
+                if self.update_edge:
+                    update = self.proj_edge(memory)
+                    update += edge
+                    new_edges.append(self.norm_edge(update))
             context, weight_sum = self._attend(q_mem[:, rows], memory, mask)
             contexts.append(context)
             weight_sums.append(weight_sum)
@@ -113,6 +120,22 @@ class RelativeAttentionLayer(nn.Module):
         x = self.norm2(query + self.dropout(attended))
         x = self.norm3(x + self.dropout(self.linear2(self.dropout(F.gelu(self.linear1(x))))))
         return x, (new_edges if self.update_edge else edges)
+
+    def _memory_fused(self, kernels: Any, memory: Tensor, key_term: Tensor, query_term: Tensor) -> None:
+        """In place: memory <- GELU(LN(memory + key_term + query_term)) in one pass (inference)."""
+        norm = self.proj_memory[1]
+        kernels.add_layer_norm_gelu_(
+            memory, key_term[:, 0].contiguous(), query_term[:, :, 0].contiguous(), norm.weight, norm.bias, norm.eps
+        )
+
+    def _edge_update_fused(self, kernels: Any, memory: Tensor, edge: Tensor) -> Tensor:
+        """LN(edge + GELU(LN(W memory + b))) with one product and one pass (inference)."""
+        linear, norm = self.proj_edge[0], self.proj_edge[1]
+        update = torch.matmul(memory, linear.weight.t())
+        return kernels.bias_layer_norm_gelu_residual_layer_norm(
+            update, linear.bias, edge, norm.weight, norm.bias, norm.eps,
+            self.norm_edge.weight, self.norm_edge.bias, self.norm_edge.eps,
+        )
 
     def _attend(self, q_mem: Tensor, memory: Tensor, mask: Optional[Tensor]) -> Tuple[Tensor, Tensor]:
         """Attention weights of one row block over its memories and the weighted memory sum."""

@@ -116,11 +116,15 @@ def test_matches_sequential_reference(bidirectional: bool, masked: bool, length:
     valid = _mask(5, 9)[:, :length] if masked else None
     p64 = {k: v.double() for k, v in m.state_dict().items()}
     expected = _ref_mamba(p64, x.double(), valid, D_STATE)
+    got32 = m(x, valid).detach()  # autograd recording: the pure-PyTorch scan
     with torch.no_grad():
-        got32 = m(x, valid)
-        got64 = m.double()(x.double(), valid)
-    assert got32.shape == x.shape
+        got_inference = m(x, valid)  # the compiled CPU scan where it is available
+        got64 = m.double()(x.double(), valid)  # float64 always takes the PyTorch path
+    assert got32.shape == got_inference.shape == x.shape
     torch.testing.assert_close(got32.double(), expected, rtol=0, atol=1e-5)
+    # Its own float32 rounding order (fused multiply-adds, vector exp): within a few ulp of the above
+    # at these output scales (|y| up to ~30).
+    torch.testing.assert_close(got_inference.double(), expected, rtol=0, atol=2e-5)
     torch.testing.assert_close(got64, expected, rtol=0, atol=1e-11)
 
 
@@ -406,7 +410,10 @@ def test_no_grad_forward_equals_autograd_forward(bidirectional: bool) -> None:
         inference = m(x, valid)
     graph = m(x.requires_grad_(), valid)
     assert graph.requires_grad
-    assert torch.equal(fast, graph.detach()) and torch.equal(inference, fast)
+    assert torch.equal(inference, fast)
+    # Without a graph to record, the compiled CPU scan may run instead of the PyTorch one: the same
+    # mathematics, rounded in another order.
+    torch.testing.assert_close(fast, graph.detach(), rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("bidirectional", [False, True])

@@ -1,0 +1,111 @@
+"""Fused CPU kernels for inference, compiled on first use; the PyTorch code stays the reference.
+
+At the nuPlan size on 2 cores, a forward pass spends much of its time in row-wise LayerNorm / GELU
+chains over the relative layers' pair tensors and in Mamba's scan, which PyTorch runs as five
+small ops per time step. `cpu_kernels.cpp` does each chain in one pass (and the scan with its state
+kept in cache). They are used only where no gradient is recorded (`torch.no_grad` /
+`torch.inference_mode`, as in the planner and evaluation), on float32 CPU tensors; training and
+everything else take the PyTorch path, which the tests compare them against.
+
+The source is compiled by `torch.utils.cpp_extension` (a C++ compiler with OpenMP and `ninja`
+are needed: the `ninja` package is a dependency) for this machine's instruction set, once per
+machine, into PyTorch's extension cache (`TORCH_EXTENSIONS_DIR`, by default
+`~/.cache/torch_extensions`): about half a minute the first time, then a fraction of a second per
+process. Where it cannot be built, a warning says why and the PyTorch path runs: results are the same
+to float rounding, only slower. `POLARIS_CPU_KERNELS=0` in the environment turns the kernels off.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import logging
+import os
+import platform
+from pathlib import Path
+from typing import Any, Optional
+
+import torch
+
+logger = logging.getLogger(__name__)
+
+SOURCE = Path(__file__).with_name("cpu_kernels.cpp")
+SWITCH = "POLARIS_CPU_KERNELS"
+COMPILE_FLAGS = ("-O3", "-march=native", "-ffast-math", "-fopenmp")
+LINK_FLAGS = ("-fopenmp",)  # no -ffast-math here: it would link crtfastmath and flush denormals process-wide
+
+
+def _cpu_signature() -> str:
+    """What -march=native depends on: a build for one CPU must not be loaded on another that shares
+    the extension cache (a home directory on a cluster)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = [line for line in f if line.startswith(("model name", "flags", "Features"))]
+        return "".join(sorted(set(lines)))
+    except OSError:
+        return platform.processor() or platform.machine()
+
+
+def _extension_name() -> str:
+    digest = hashlib.sha1()
+    for part in (SOURCE.read_bytes(), " ".join(COMPILE_FLAGS + LINK_FLAGS).encode(), _cpu_signature().encode(),
+                 torch.__version__.encode()):
+        digest.update(part)
+    return f"polaris_cpu_{digest.hexdigest()[:12]}"
+
+
+def _ninja_on_path() -> Optional[str]:
+    """Directory holding the `ninja` package's executable, when the environment's bin is not on PATH."""
+    try:
+        import ninja
+    except ImportError:
+        return None
+    return getattr(ninja, "BIN_DIR", None)
+
+
+@functools.lru_cache(maxsize=None)
+def cpu_kernels() -> Optional[Any]:
+    """The compiled ops (`torch.ops.polaris_cpu`), or None when turned off or not buildable here."""
+    if os.environ.get(SWITCH, "1").strip().lower() in ("0", "false", "off", "no"):
+        logger.info("fused CPU kernels turned off by %s", SWITCH)
+        return None
+    name = _extension_name()
+    path_before = os.environ.get("PATH", "")
+    ninja_dir = _ninja_on_path()
+    try:
+        from torch.utils import cpp_extension
+
+        if ninja_dir and ninja_dir not in path_before.split(os.pathsep):
+            os.environ["PATH"] = os.pathsep.join([ninja_dir, path_before])
+        logger.info("loading fused CPU kernels %s (compiled on first use on this machine, ~30 s)", name)
+        cpp_extension.load(
+            name=name,
+            sources=[str(SOURCE)],
+            extra_cflags=list(COMPILE_FLAGS),
+            extra_ldflags=list(LINK_FLAGS),
+            is_python_module=False,
+            verbose=False,
+        )
+    except Exception as error:  # no compiler, no ninja, no OpenMP, an unsupported platform
+        lines = str(error).strip().splitlines()
+        logger.warning(
+            "fused CPU kernels unavailable (%s: %s); running the PyTorch implementation, which is slower. "
+            "Set %s=0 to skip this attempt.", type(error).__name__, lines[-1] if lines else "", SWITCH,
+        )
+        return None
+    finally:
+        if path_before:
+            os.environ["PATH"] = path_before
+        else:
+            os.environ.pop("PATH", None)
+    return torch.ops.polaris_cpu
+
+
+def fused_inference(*tensors: torch.Tensor) -> Optional[Any]:
+    """The kernels, if they may replace the PyTorch ops on these tensors: no gradient is being
+    recorded and all are float32 CPU tensors. Otherwise None (take the PyTorch path)."""
+    if torch.is_grad_enabled():
+        return None
+    if not all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors):
+        return None
+    return cpu_kernels()

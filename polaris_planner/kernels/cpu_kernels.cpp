@@ -1,0 +1,190 @@
+// Fused CPU kernels for inference (no autograd): the selective scan and the row-wise
+// LayerNorm / GELU chains of the relative layers. Each replaces a sequence of PyTorch ops that
+// would otherwise stream the same tensor through memory several times (or, for the scan, issue
+// five small ops per time step). Compiled on first use by polaris_planner.kernels; the Python
+// implementations stay the reference and the training path.
+//
+// Built with -O3 -ffast-math -fopenmp and the host's instruction set: the inner loops over channels
+// are vectorised (expf through glibc's vector math library, erf as a branch-free rational function).
+// Work is split with at::parallel_for over PyTorch's own OpenMP pool, so torch.set_num_threads
+// governs these kernels too. Only compile flags carry -ffast-math: linking with it would set the
+// process-wide flush-to-zero mode.
+
+#include <ATen/ATen.h>
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+
+#include <cmath>
+#include <vector>
+
+namespace {
+
+constexpr int64_t kMaxChannels = 2048;
+
+void check_float_cpu_contiguous(const at::Tensor& t, const char* name) {
+  TORCH_CHECK(t.device().is_cpu(), name, " must be a CPU tensor");
+  TORCH_CHECK(t.scalar_type() == at::kFloat, name, " must be float32, got ", t.scalar_type());
+  TORCH_CHECK(t.is_contiguous(), name, " must be contiguous");
+}
+
+// erf as a rational function of x on [-4, 4] (outside, erf is +-1 in float32): branch-free, so loops over
+// channels vectorise; within a few ulp of erff (the coefficients are Eigen's float erf).
+inline float erf_rational(float x) {
+  x = std::fmin(std::fmax(x, -4.0f), 4.0f);
+  const float x2 = x * x;
+  float p = -2.72614225801306e-10f;
+  p = p * x2 + 2.77068142495902e-08f;
+  p = p * x2 - 2.10102402082508e-06f;
+  p = p * x2 - 5.69250639462346e-05f;
+  p = p * x2 - 7.34990630326855e-04f;
+  p = p * x2 - 2.95459980854025e-03f;
+  p = p * x2 - 1.60960333262415e-02f;
+  float q = -1.45660718464996e-05f;
+  q = q * x2 - 2.13374055278905e-04f;
+  q = q * x2 - 1.68282697438203e-03f;
+  q = q * x2 - 7.37332916720468e-03f;
+  q = q * x2 - 1.42647390514189e-02f;
+  return x * p / q;
+}
+
+inline float gelu(float x) { return 0.5f * x * (1.0f + erf_rational(x * static_cast<float>(M_SQRT1_2))); }
+
+// Mean and inverse standard deviation of one row (biased variance, two passes over values in cache).
+inline void row_moments(const float* v, int64_t n, float eps, float& mean, float& rstd) {
+  float sum = 0.0f;
+  for (int64_t c = 0; c < n; ++c) sum += v[c];
+  mean = sum / static_cast<float>(n);
+  float sq = 0.0f;
+  for (int64_t c = 0; c < n; ++c) {
+    const float d = v[c] - mean;
+    sq += d * d;
+  }
+  rstd = 1.0f / std::sqrt(sq / static_cast<float>(n) + eps);
+}
+
+// y = h_t-recurrence of Mamba's selective scan, for all directions and sequences at once.
+// u, delta [K, L, B, d]; A [K, N, d]; Bm, Cm [K, L, B, N]; D [K, d] -> y [K, L, B, d] with
+// h_t = exp(delta_t A) h_{t-1} + delta_t u_t B_t (h_{-1} = 0), y_t = C_t . h_t + D u_t.
+at::Tensor selective_scan(const at::Tensor& u, const at::Tensor& delta, const at::Tensor& A,
+                          const at::Tensor& Bm, const at::Tensor& Cm, const at::Tensor& D) {
+  for (auto [t, name] : {std::pair{u, "u"}, {delta, "delta"}, {A, "A"}, {Bm, "B"}, {Cm, "C"}, {D, "D"}})
+    check_float_cpu_contiguous(t, name);
+  TORCH_CHECK(u.dim() == 4 && delta.sizes() == u.sizes(), "u and delta must be [K, L, B, d] alike");
+  const int64_t K = u.size(0), L = u.size(1), B = u.size(2), d = u.size(3), N = A.size(1);
+  TORCH_CHECK(A.dim() == 3 && A.size(0) == K && A.size(2) == d, "A must be [K, N, d]");
+  TORCH_CHECK(Bm.dim() == 4 && Bm.size(0) == K && Bm.size(1) == L && Bm.size(2) == B && Bm.size(3) == N,
+              "B must be [K, L, B, N]");
+  TORCH_CHECK(Cm.sizes() == Bm.sizes(), "C must be shaped like B");
+  TORCH_CHECK(D.dim() == 2 && D.size(0) == K && D.size(1) == d, "D must be [K, d]");
+  at::Tensor y = at::empty_like(u);
+  const float *pu = u.data_ptr<float>(), *pdt = delta.data_ptr<float>(), *pA = A.data_ptr<float>();
+  const float *pB = Bm.data_ptr<float>(), *pC = Cm.data_ptr<float>(), *pD = D.data_ptr<float>();
+  float* py = y.data_ptr<float>();
+  at::parallel_for(0, K * B, 1, [&](int64_t begin, int64_t end) {
+    std::vector<float> state(N * d), dx(d);
+    for (int64_t task = begin; task < end; ++task) {
+      const int64_t k = task / B, b = task % B;
+      std::fill(state.begin(), state.end(), 0.0f);
+      const float* Ak = pA + k * N * d;
+      const float* Dk = pD + k * d;
+      for (int64_t t = 0; t < L; ++t) {
+        const int64_t row = (k * L + t) * B + b;
+        const float *ut = pu + row * d, *dt = pdt + row * d, *Bt = pB + row * N, *Ct = pC + row * N;
+        float* yt = py + row * d;
+        for (int64_t c = 0; c < d; ++c) {
+          dx[c] = dt[c] * ut[c];
+          yt[c] = Dk[c] * ut[c];
+        }
+        for (int64_t n = 0; n < N; ++n) {
+          const float bn = Bt[n], cn = Ct[n];
+          const float* An = Ak + n * d;
+          float* h = state.data() + n * d;
+          for (int64_t c = 0; c < d; ++c) {
+            h[c] = expf(dt[c] * An[c]) * h[c] + dx[c] * bn;
+            yt[c] += cn * h[c];
+          }
+        }
+      }
+    }
+  });
+  return y;
+}
+
+// In place: x <- GELU(LayerNorm(x + key_term + query_term)), the relative layer's pair memory.
+// x [Bt, R, N, D]; key_term [Bt, N, D]; query_term [Bt, R, D]; weight, bias [D].
+void add_layer_norm_gelu_(at::Tensor& x, const at::Tensor& key_term, const at::Tensor& query_term,
+                          const at::Tensor& weight, const at::Tensor& bias, double eps) {
+  for (auto [t, name] : {std::pair{x, "x"}, {key_term, "key_term"}, {query_term, "query_term"},
+                         {weight, "weight"}, {bias, "bias"}})
+    check_float_cpu_contiguous(t, name);
+  TORCH_CHECK(x.dim() == 4, "x must be [B, rows, keys, D]");
+  const int64_t Bt = x.size(0), R = x.size(1), N = x.size(2), D = x.size(3);
+  TORCH_CHECK(D <= kMaxChannels, "at most ", kMaxChannels, " channels");
+  TORCH_CHECK(key_term.dim() == 3 && key_term.size(0) == Bt && key_term.size(1) == N && key_term.size(2) == D,
+              "key_term must be [B, keys, D]");
+  TORCH_CHECK(query_term.dim() == 3 && query_term.size(0) == Bt && query_term.size(1) == R && query_term.size(2) == D,
+              "query_term must be [B, rows, D]");
+  TORCH_CHECK(weight.numel() == D && bias.numel() == D, "weight and bias must have D elements");
+  float* px = x.data_ptr<float>();
+  const float *pk = key_term.data_ptr<float>(), *pq = query_term.data_ptr<float>();
+  const float *pw = weight.data_ptr<float>(), *pb = bias.data_ptr<float>();
+  const float e = static_cast<float>(eps);
+  at::parallel_for(0, Bt * R * N, 64, [&](int64_t begin, int64_t end) {
+    for (int64_t row = begin; row < end; ++row) {
+      const int64_t n = row % N, r = (row / N) % R, b = row / (N * R);
+      float* v = px + row * D;
+      const float *kv = pk + (b * N + n) * D, *qv = pq + (b * R + r) * D;
+      for (int64_t c = 0; c < D; ++c) v[c] += kv[c] + qv[c];
+      float mean, rstd;
+      row_moments(v, D, e, mean, rstd);
+      for (int64_t c = 0; c < D; ++c) v[c] = gelu((v[c] - mean) * rstd * pw[c] + pb[c]);
+    }
+  });
+}
+
+// out = LayerNorm_2(residual + GELU(LayerNorm_1(x + bias))), the residual edge update, with x the bias-free
+// product of the edge projection (adding its bias here saves the pass that addmm spends copying it).
+// x, residual [..., D]; bias and the norms' parameters [D].
+at::Tensor bias_layer_norm_gelu_residual_layer_norm(const at::Tensor& x, const at::Tensor& bias,
+                                                    const at::Tensor& residual, const at::Tensor& weight1,
+                                                    const at::Tensor& bias1, double eps1, const at::Tensor& weight2,
+                                                    const at::Tensor& bias2, double eps2) {
+  for (auto [t, name] : {std::pair{x, "x"}, {bias, "bias"}, {residual, "residual"}, {weight1, "weight1"},
+                         {bias1, "bias1"}, {weight2, "weight2"}, {bias2, "bias2"}})
+    check_float_cpu_contiguous(t, name);
+  TORCH_CHECK(x.sizes() == residual.sizes() && x.dim() >= 1, "x and residual must have the same shape");
+  const int64_t D = x.size(-1), rows = x.numel() / std::max<int64_t>(D, 1);
+  TORCH_CHECK(D <= kMaxChannels, "at most ", kMaxChannels, " channels");
+  for (const at::Tensor& p : {bias, weight1, bias1, weight2, bias2})
+    TORCH_CHECK(p.numel() == D, "bias and norm parameters must have D elements");
+  at::Tensor out = at::empty_like(x);
+  const float *px = x.data_ptr<float>(), *pbias = bias.data_ptr<float>(), *pr = residual.data_ptr<float>();
+  const float *w1 = weight1.data_ptr<float>(), *b1 = bias1.data_ptr<float>();
+  const float *w2 = weight2.data_ptr<float>(), *b2 = bias2.data_ptr<float>();
+  float* po = out.data_ptr<float>();
+  const float e1 = static_cast<float>(eps1), e2 = static_cast<float>(eps2);
+  at::parallel_for(0, rows, 64, [&](int64_t begin, int64_t end) {
+    for (int64_t row = begin; row < end; ++row) {
+      const float *v = px + row * D, *res = pr + row * D;
+      float* o = po + row * D;
+      for (int64_t c = 0; c < D; ++c) o[c] = v[c] + pbias[c];
+      float mean, rstd;
+      row_moments(o, D, e1, mean, rstd);
+      for (int64_t c = 0; c < D; ++c) o[c] = res[c] + gelu((o[c] - mean) * rstd * w1[c] + b1[c]);
+      row_moments(o, D, e2, mean, rstd);
+      for (int64_t c = 0; c < D; ++c) o[c] = (o[c] - mean) * rstd * w2[c] + b2[c];
+    }
+  });
+  return out;
+}
+
+}  // namespace
+
+TORCH_LIBRARY(polaris_cpu, m) {
+  m.def("selective_scan(Tensor u, Tensor delta, Tensor A, Tensor B, Tensor C, Tensor D) -> Tensor", &selective_scan);
+  m.def("add_layer_norm_gelu_(Tensor(a!) x, Tensor key_term, Tensor query_term, Tensor weight, Tensor bias, float eps) -> ()",
+        &add_layer_norm_gelu_);
+  m.def("bias_layer_norm_gelu_residual_layer_norm(Tensor x, Tensor bias, Tensor residual, Tensor weight1, "
+        "Tensor bias1, float eps1, Tensor weight2, Tensor bias2, float eps2) -> Tensor",
+        &bias_layer_norm_gelu_residual_layer_norm);
+}

@@ -1,0 +1,178 @@
+"""The fused CPU kernels against the PyTorch code they replace at inference, and their fallbacks."""
+
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from polaris_planner import kernels
+from polaris_planner.contract import collate, empty_sample
+from polaris_planner.model.config import PolarisConfig
+from polaris_planner.model.mamba import _selective_scan_fused, _selective_scan_torch
+from polaris_planner.model.polaris import Polaris
+from polaris_planner.model.relative import RelativeTransformer
+
+OPS = kernels.cpu_kernels()
+needs_kernels = pytest.mark.skipif(
+    OPS is None, reason="the fused CPU kernels could not be built here (see the warning logged by polaris_planner.kernels)"
+)
+
+
+def _scan_inputs(k: int, length: int, batch: int, d: int, n: int, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    u = torch.randn(k, length, batch, d, generator=g)
+    delta = torch.rand(k, length, batch, d, generator=g) * 0.5
+    delta[:, :2, -1] = 0.0  # masked steps: the state is carried unchanged
+    A = -torch.rand(k, d, n, generator=g) * 4.0 - 0.1
+    Bm, Cm = torch.randn(k, length, batch, n, generator=g), torch.randn(k, length, batch, n, generator=g)
+    D = torch.randn(k, d, generator=g)
+    return u, delta, A, Bm, Cm, D
+
+
+@needs_kernels
+@pytest.mark.parametrize("shape", [(1, 21, 33, 256, 16), (2, 7, 3, 24, 5), (1, 1, 1, 8, 3)])
+def test_scan_matches_pytorch_scan(shape) -> None:
+    inputs = _scan_inputs(*shape)
+    expected = _selective_scan_torch(*(t.double() for t in inputs))
+    with torch.no_grad():
+        got = _selective_scan_fused(OPS, *inputs)
+    assert got.dtype == torch.float32 and got.shape == expected.shape
+    torch.testing.assert_close(got.double(), expected, rtol=1e-5, atol=1e-5)
+
+
+@needs_kernels
+def test_scan_keeps_state_through_masked_steps() -> None:
+    """delta = 0 at a step: exp(0) = 1 and no input, so the state (and C . h) carry over unchanged."""
+    u, delta, A, Bm, Cm, D = _scan_inputs(1, 6, 2, 16, 4)
+    delta[:, 3] = 0.0
+    Cm[:, 3] = Cm[:, 2]
+    D.zero_()
+    with torch.no_grad():
+        y = _selective_scan_fused(OPS, u, delta, A, Bm, Cm, D)
+    torch.testing.assert_close(y[:, 3], y[:, 2], rtol=0, atol=0)
+
+
+def _pair_inputs(batch: int = 2, rows: int = 5, keys: int = 7, dim: int = 48, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(batch, rows, keys, dim, generator=g) * 3.0
+    key_term = torch.randn(batch, keys, dim, generator=g)
+    query_term = torch.randn(batch, rows, dim, generator=g)
+    # Wide affine parameters: GELU sees values far into both tails.
+    weight, bias = torch.randn(dim, generator=g) * 3.0, torch.randn(dim, generator=g)
+    return x, key_term, query_term, weight, bias
+
+
+@needs_kernels
+def test_add_layer_norm_gelu_matches_pytorch() -> None:
+    x, key_term, query_term, weight, bias = _pair_inputs()
+    expected = F.gelu(F.layer_norm(x + key_term[:, None] + query_term[:, :, None], (x.shape[-1],), weight, bias, 1e-5))
+    got = x.clone()
+    OPS.add_layer_norm_gelu_(got, key_term, query_term, weight, bias, 1e-5)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=2e-6)
+
+
+@needs_kernels
+def test_edge_update_matches_pytorch() -> None:
+    x, residual, _, weight1, bias1 = _pair_inputs(seed=1)
+    residual = torch.randn_like(x)
+    bias = torch.randn(x.shape[-1])
+    weight2, bias2 = torch.rand(x.shape[-1]) + 0.5, torch.randn(x.shape[-1])
+    d = x.shape[-1]
+    expected = F.layer_norm(residual + F.gelu(F.layer_norm(x + bias, (d,), weight1, bias1, 1e-5)), (d,), weight2, bias2, 1e-6)
+    got = OPS.bias_layer_norm_gelu_residual_layer_norm(x, bias, residual, weight1, bias1, 1e-5, weight2, bias2, 1e-6)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=2e-6)
+
+
+@needs_kernels
+def test_bad_input_is_refused_and_left_unchanged() -> None:
+    x, key_term, query_term, weight, bias = _pair_inputs()
+    before = x.clone()
+    with pytest.raises(RuntimeError, match="float32"):
+        OPS.add_layer_norm_gelu_(x, key_term.double(), query_term, weight, bias, 1e-5)
+    with pytest.raises(RuntimeError, match="contiguous"):
+        OPS.add_layer_norm_gelu_(x, key_term.transpose(1, 2).contiguous().transpose(1, 2), query_term, weight, bias, 1e-5)
+    with pytest.raises(RuntimeError, match="key_term must be"):
+        OPS.add_layer_norm_gelu_(x, key_term[:, :3].contiguous(), query_term, weight, bias, 1e-5)
+    assert torch.equal(x, before)
+    u, delta, A, Bm, Cm, D = _scan_inputs(1, 4, 2, 8, 3)
+    with pytest.raises(RuntimeError, match="A must be"):
+        OPS.selective_scan(u, delta, A, Bm, Cm, D)  # A not transposed to [K, N, d]
+
+
+@needs_kernels
+def test_relative_transformer_inference_matches_training_path() -> None:
+    torch.manual_seed(0)
+    layer = RelativeTransformer(dim=32, edge_in_dim=5, num_layers=3, num_heads=4, ff_dim=64, dropout=0.0).eval()
+    query, edges = torch.randn(2, 9, 32), torch.randn(2, 9, 9, 5)
+    valid = torch.ones(2, 9, dtype=torch.bool)
+    valid[1, 6:] = False
+    reference = layer(query, None, edges, valid)  # gradient recorded: PyTorch ops
+    with torch.inference_mode():
+        fused = layer(query, None, edges, valid)
+    torch.testing.assert_close(fused, reference.detach(), rtol=1e-5, atol=1e-5)
+
+
+def _small_batch(config: PolarisConfig):
+    samples = []
+    g = torch.Generator().manual_seed(3)
+    for _ in range(2):
+        s = empty_sample(5, 6, config.history_steps, config.future_steps, 4)
+        s.agent_history_xy[:] = torch.randn(s.agent_history_xy.shape, generator=g).numpy() * 10
+        s.agent_history_velocity[:] = torch.randn(s.agent_history_velocity.shape, generator=g).numpy()
+        s.agent_history_valid[:, 3:] = True
+        s.agent_valid[:4] = True
+        s.agent_keypoint_xy[:] = s.agent_history_xy[:, -1]
+        s.map_points_xy[:] = torch.randn(s.map_points_xy.shape, generator=g).numpy() * 20
+        s.map_points_valid[:5] = True
+        s.map_keypoint_xy[:] = s.map_points_xy[:, 0]
+        s.map_valid[:5] = True
+        samples.append(s)
+    return collate(samples)
+
+
+@needs_kernels
+def test_whole_network_inference_matches_training_path() -> None:
+    torch.manual_seed(0)
+    config = PolarisConfig.nuplan()
+    model = Polaris(config).eval()
+    batch = _small_batch(config)
+    reference = model(batch)
+    with torch.inference_mode():
+        fused = model(batch)
+    for got, expected in zip(fused.stages, reference.stages):
+        torch.testing.assert_close(got.cartesian, expected.cartesian.detach(), rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(got.logits, expected.logits.detach(), rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(fused.agents_cartesian, reference.agents_cartesian.detach(), rtol=1e-4, atol=1e-4)
+
+
+def test_fused_only_without_gradient_and_for_float32_cpu() -> None:
+    x = torch.zeros(2)
+    assert kernels.fused_inference(x) is None  # autograd is recording
+    with torch.no_grad():
+        assert kernels.fused_inference(x.double()) is None
+        assert kernels.fused_inference(x) is OPS
+
+
+def test_switch_turns_the_kernels_off() -> None:
+    code = "from polaris_planner import kernels; print(kernels.cpu_kernels() is None)"
+    env = dict(os.environ, **{kernels.SWITCH: "0"})
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "True"
+
+
+def test_a_failed_build_falls_back_with_a_warning(tmp_path, monkeypatch, caplog) -> None:
+    broken = tmp_path / "cpu_kernels.cpp"
+    broken.write_text("#error this source does not compile\n")
+    monkeypatch.setattr(kernels, "SOURCE", broken)
+    monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path / "build"))
+    path_before = os.environ.get("PATH")
+    with caplog.at_level(logging.WARNING, logger="polaris_planner.kernels"):
+        assert kernels.cpu_kernels.__wrapped__() is None
+    assert "fused CPU kernels unavailable" in caplog.text
+    assert os.environ.get("PATH") == path_before
