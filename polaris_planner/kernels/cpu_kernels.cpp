@@ -15,6 +15,7 @@
 #include <torch/library.h>
 
 #include <cmath>
+#include <tuple>
 #include <vector>
 
 namespace {
@@ -178,6 +179,182 @@ at::Tensor bias_layer_norm_gelu_residual_layer_norm(const at::Tensor& x, const a
   return out;
 }
 
+// Attention of each query row over its own pair memories, with the key projection already folded into
+// the per-head queries: scores_jh = q_h . m_j, weights = softmax over the valid keys j, and the weighted
+// memory sums context_h = sum_j w_jh m_j (the value projection is applied to them afterwards).
+// memory [Bt, R, N, D]; q_mem [Bt, R, H, D]; key_valid [Bt, N] bool -> (context [Bt, R, H, D],
+// weight_sum [Bt, R, H, 1]); a row with no valid key gets zero weights.
+std::tuple<at::Tensor, at::Tensor> memory_attention(const at::Tensor& memory, const at::Tensor& q_mem,
+                                                    const at::Tensor& key_valid) {
+  check_float_cpu_contiguous(memory, "memory");
+  check_float_cpu_contiguous(q_mem, "q_mem");
+  TORCH_CHECK(memory.dim() == 4 && q_mem.dim() == 4, "memory must be [B, rows, keys, D], q_mem [B, rows, heads, D]");
+  const int64_t Bt = memory.size(0), R = memory.size(1), N = memory.size(2), D = memory.size(3), H = q_mem.size(2);
+  TORCH_CHECK(q_mem.size(0) == Bt && q_mem.size(1) == R && q_mem.size(3) == D, "q_mem must be [B, rows, heads, D]");
+  TORCH_CHECK(key_valid.device().is_cpu() && key_valid.scalar_type() == at::kBool && key_valid.is_contiguous() &&
+                  key_valid.dim() == 2 && key_valid.size(0) == Bt && key_valid.size(1) == N,
+              "key_valid must be a contiguous bool [B, keys] CPU tensor");
+  at::Tensor context = at::empty({Bt, R, H, D}, memory.options());
+  at::Tensor weight_sum = at::empty({Bt, R, H, 1}, memory.options());
+  const float *pm = memory.data_ptr<float>(), *pq = q_mem.data_ptr<float>();
+  const bool* pv = key_valid.data_ptr<bool>();
+  float *pc = context.data_ptr<float>(), *ps = weight_sum.data_ptr<float>();
+  at::parallel_for(0, Bt * R, 4, [&](int64_t begin, int64_t end) {
+    std::vector<float> weights(N);
+    for (int64_t row = begin; row < end; ++row) {
+      const float* mem = pm + row * N * D;
+      const bool* valid = pv + (row / R) * N;
+      for (int64_t h = 0; h < H; ++h) {
+        const float* qh = pq + (row * H + h) * D;
+        float best = -INFINITY;
+        for (int64_t j = 0; j < N; ++j) {
+          if (!valid[j]) continue;
+          const float* mj = mem + j * D;
+          float dot = 0.0f;
+          for (int64_t c = 0; c < D; ++c) dot += qh[c] * mj[c];
+          weights[j] = dot;
+          best = std::max(best, dot);
+        }
+        float total = 0.0f;
+        for (int64_t j = 0; j < N; ++j) {
+          weights[j] = valid[j] ? expf(weights[j] - best) : 0.0f;
+          total += weights[j];
+        }
+        const float scale = total > 0.0f ? 1.0f / total : 0.0f;
+        float sum = 0.0f;
+        float* ch = pc + (row * H + h) * D;
+        for (int64_t c = 0; c < D; ++c) ch[c] = 0.0f;
+        for (int64_t j = 0; j < N; ++j) {
+          const float wj = weights[j] * scale;
+          sum += wj;
+          if (wj == 0.0f) continue;
+          const float* mj = mem + j * D;
+          for (int64_t c = 0; c < D; ++c) ch[c] += wj * mj[c];
+        }
+        ps[row * H + h] = sum;
+      }
+    }
+  });
+  return {context, weight_sum};
+}
+
+// Mamba's causal depthwise convolution + SiLU, for every scan direction, read straight from in_proj's
+// output. xz [L, B, 2d] (x = first half, zeroed at invalid steps); weight [K, d, W]; bias [K, d];
+// valid [B, L] bool -> u [K, L, B, d]. Direction 1 (when K = 2) runs on the time-reversed sequence.
+at::Tensor mamba_conv_silu(const at::Tensor& xz, const at::Tensor& weight, const at::Tensor& bias,
+                           const at::Tensor& valid) {
+  for (auto [t, name] : {std::pair{xz, "xz"}, {weight, "weight"}, {bias, "bias"}}) check_float_cpu_contiguous(t, name);
+  TORCH_CHECK(xz.dim() == 3 && xz.size(2) % 2 == 0, "xz must be [L, B, 2d]");
+  const int64_t L = xz.size(0), B = xz.size(1), d = xz.size(2) / 2;
+  TORCH_CHECK(weight.dim() == 3 && weight.size(1) == d && (weight.size(0) == 1 || weight.size(0) == 2),
+              "weight must be [K, d, W] with K = 1 or 2");
+  const int64_t K = weight.size(0), W = weight.size(2);
+  TORCH_CHECK(bias.dim() == 2 && bias.size(0) == K && bias.size(1) == d, "bias must be [K, d]");
+  TORCH_CHECK(valid.device().is_cpu() && valid.scalar_type() == at::kBool && valid.is_contiguous() &&
+                  valid.dim() == 2 && valid.size(0) == B && valid.size(1) == L,
+              "valid must be a contiguous bool [B, L] CPU tensor");
+  at::Tensor u = at::empty({K, L, B, d}, xz.options());
+  const float *px = xz.data_ptr<float>(), *pw = weight.data_ptr<float>(), *pb = bias.data_ptr<float>();
+  const bool* pv = valid.data_ptr<bool>();
+  float* pu = u.data_ptr<float>();
+  at::parallel_for(0, K * L * B, 16, [&](int64_t begin, int64_t end) {
+    std::vector<float> acc(d);
+    for (int64_t task = begin; task < end; ++task) {
+      const int64_t k = task / (L * B), t = (task / B) % L, b = task % B;
+      const float *wk = pw + k * d * W, *bk = pb + k * d;
+      for (int64_t c = 0; c < d; ++c) acc[c] = bk[c];
+      for (int64_t i = 0; i < W; ++i) {
+        const int64_t s = t - (W - 1) + i;  // step of the direction's own sequence
+        if (s < 0) continue;
+        const int64_t step = k == 0 ? s : L - 1 - s;  // the same step in original time
+        if (!pv[b * L + step]) continue;
+        const float* xs = px + (step * B + b) * 2 * d;
+        for (int64_t c = 0; c < d; ++c) acc[c] += wk[c * W + i] * xs[c];
+      }
+      float* out = pu + ((k * L + t) * B + b) * d;
+      for (int64_t c = 0; c < d; ++c) out[c] = acc[c] / (1.0f + expf(-acc[c]));
+    }
+  });
+  return u;
+}
+
+// The rest of a Mamba mixer after x_proj and dt_proj, per sequence: delta = softplus(dt) (0 at invalid
+// steps), the selective scan of every direction (direction 1 time-reversed, added back in original
+// time), the D skip, the SiLU(z) gate, and 0 at invalid steps.
+// u, dt [K, L, B, d]; A [K, N, d]; x_dbl [K, L * B, R + 2N] (B at offset R, C at R + N); D [K, d];
+// xz [L, B, 2d] (z = second half); valid [B, L] bool -> y [L, B, d].
+at::Tensor mamba_scan_gate(const at::Tensor& u, const at::Tensor& dt, const at::Tensor& A, const at::Tensor& x_dbl,
+                           int64_t bc_offset, const at::Tensor& D, const at::Tensor& xz, const at::Tensor& valid) {
+  for (auto [t, name] : {std::pair{u, "u"}, {dt, "dt"}, {A, "A"}, {x_dbl, "x_dbl"}, {D, "D"}, {xz, "xz"}})
+    check_float_cpu_contiguous(t, name);
+  TORCH_CHECK(u.dim() == 4 && dt.sizes() == u.sizes(), "u and dt must be [K, L, B, d] alike");
+  const int64_t K = u.size(0), L = u.size(1), B = u.size(2), d = u.size(3), N = A.size(1);
+  TORCH_CHECK(A.dim() == 3 && A.size(0) == K && A.size(2) == d, "A must be [K, N, d]");
+  TORCH_CHECK(x_dbl.dim() == 3 && x_dbl.size(0) == K && x_dbl.size(1) == L * B && x_dbl.size(2) >= bc_offset + 2 * N &&
+                  bc_offset >= 0,
+              "x_dbl must be [K, L * B, R + 2N]");
+  TORCH_CHECK(D.dim() == 2 && D.size(0) == K && D.size(1) == d, "D must be [K, d]");
+  TORCH_CHECK(xz.dim() == 3 && xz.size(0) == L && xz.size(1) == B && xz.size(2) == 2 * d, "xz must be [L, B, 2d]");
+  TORCH_CHECK(valid.device().is_cpu() && valid.scalar_type() == at::kBool && valid.is_contiguous() &&
+                  valid.dim() == 2 && valid.size(0) == B && valid.size(1) == L,
+              "valid must be a contiguous bool [B, L] CPU tensor");
+  at::Tensor y = at::zeros({L, B, d}, u.options());
+  const float *pu = u.data_ptr<float>(), *pdt = dt.data_ptr<float>(), *pA = A.data_ptr<float>();
+  const float *pxd = x_dbl.data_ptr<float>(), *pD = D.data_ptr<float>(), *pxz = xz.data_ptr<float>();
+  const bool* pv = valid.data_ptr<bool>();
+  float* py = y.data_ptr<float>();
+  const int64_t row_width = x_dbl.size(2);
+  at::parallel_for(0, B, 1, [&](int64_t begin, int64_t end) {
+    std::vector<float> state(N * d), delta(d), dx(d), out(d);
+    for (int64_t b = begin; b < end; ++b) {
+      for (int64_t k = 0; k < K; ++k) {
+        std::fill(state.begin(), state.end(), 0.0f);
+        const float *Ak = pA + k * N * d, *Dk = pD + k * d;
+        for (int64_t t = 0; t < L; ++t) {
+          const int64_t step = k == 0 ? t : L - 1 - t;  // original time
+          const int64_t row = (k * L + t) * B + b;
+          const float *ut = pu + row * d, *dtt = pdt + row * d;
+          const float* Bt = pxd + (k * L * B + t * B + b) * row_width + bc_offset;
+          const float* Ct = Bt + N;
+          if (pv[b * L + step]) {
+            for (int64_t c = 0; c < d; ++c) {
+              const float raw = dtt[c];
+              delta[c] = raw > 20.0f ? raw : log1pf(expf(raw));  // torch's softplus (threshold 20)
+            }
+          } else {
+            std::fill(delta.begin(), delta.end(), 0.0f);
+          }
+          for (int64_t c = 0; c < d; ++c) {
+            dx[c] = delta[c] * ut[c];
+            out[c] = Dk[c] * ut[c];
+          }
+          for (int64_t n = 0; n < N; ++n) {
+            const float bn = Bt[n], cn = Ct[n];
+            const float* An = Ak + n * d;
+            float* h = state.data() + n * d;
+            for (int64_t c = 0; c < d; ++c) {
+              h[c] = expf(delta[c] * An[c]) * h[c] + dx[c] * bn;
+              out[c] += cn * h[c];
+            }
+          }
+          float* yt = py + (step * B + b) * d;
+          for (int64_t c = 0; c < d; ++c) yt[c] += out[c];
+        }
+      }
+      for (int64_t t = 0; t < L; ++t) {
+        float* yt = py + (t * B + b) * d;
+        if (!pv[b * L + t]) {
+          std::fill(yt, yt + d, 0.0f);
+          continue;
+        }
+        const float* z = pxz + (t * B + b) * 2 * d + d;
+        for (int64_t c = 0; c < d; ++c) yt[c] *= z[c] / (1.0f + expf(-z[c]));
+      }
+    }
+  });
+  return y;
+}
+
 }  // namespace
 
 TORCH_LIBRARY(polaris_cpu, m) {
@@ -187,4 +364,9 @@ TORCH_LIBRARY(polaris_cpu, m) {
   m.def("bias_layer_norm_gelu_residual_layer_norm(Tensor x, Tensor bias, Tensor residual, Tensor weight1, "
         "Tensor bias1, float eps1, Tensor weight2, Tensor bias2, float eps2) -> Tensor",
         &bias_layer_norm_gelu_residual_layer_norm);
+  m.def("mamba_conv_silu(Tensor xz, Tensor weight, Tensor bias, Tensor valid) -> Tensor", &mamba_conv_silu);
+  m.def("mamba_scan_gate(Tensor u, Tensor dt, Tensor A, Tensor x_dbl, int bc_offset, Tensor D, Tensor xz, Tensor valid) "
+        "-> Tensor",
+        &mamba_scan_gate);
+  m.def("memory_attention(Tensor memory, Tensor q_mem, Tensor key_valid) -> (Tensor, Tensor)", &memory_attention);
 }

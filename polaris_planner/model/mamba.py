@@ -193,15 +193,6 @@ def _selective_scan_torch(u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: T
     return torch.addcmul(y, u_t, D.unsqueeze(1)).transpose(0, 1)
 
 
-def _selective_scan_fused(kernels: Any, u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: Tensor, D: Tensor) -> Tensor:
-    """Same contract as `_selective_scan_torch`, one compiled CPU kernel for inference
-    (`polaris_planner.kernels`): the state of each sequence stays in cache through all steps."""
-    return kernels.selective_scan(
-        u.contiguous(), delta.contiguous(), A.transpose(1, 2).contiguous(), Bm.contiguous(), Cm.contiguous(),
-        D.contiguous(),
-    )
-
-
 def _selective_scan_cuda(
     scan_fn: ScanFn, u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: Tensor, D: Tensor
 ) -> Tensor:
@@ -319,6 +310,9 @@ class Mamba(nn.Module):
         Works time-major ([L, B, ...]) inside, with the K scan directions stacked in front ([K, L, B, ...],
         the backward one time-reversed), so both directions share every op and the scan loop.
         """
+        kernels = fused_inference(hidden_states)
+        if kernels is not None:
+            return self._forward_fused(kernels, hidden_states, valid)
         convs, x_projs, dt_projs, a_logs, skips = zip(*self._directions())
         both = self.bidirectional
 
@@ -353,17 +347,35 @@ class Mamba(nn.Module):
         A = -torch.exp(torch.stack(a_logs))
         D = torch.stack(skips)
 
-        if scan_fn is not None:
-            y = _selective_scan_cuda(scan_fn, u, delta, A, Bm, Cm, D)
-        else:
-            kernels = fused_inference(u, delta, A, Bm, Cm, D)
-            y = (_selective_scan_torch if kernels is None else functools.partial(_selective_scan_fused, kernels))(
-                u, delta, A, Bm, Cm, D
-            )
+        scan = functools.partial(_selective_scan_cuda, scan_fn) if scan_fn is not None else _selective_scan_torch
+        y = scan(u, delta, A, Bm, Cm, D)
         y = y[0] + y[1].flip(0) if both else y[0]  # [L, B, d]
         y = y * F.silu(z)
         if invalid is not None:
             y = y.masked_fill(invalid, 0.0)
+        return F.linear(y, self.out_proj.weight, self.out_proj.bias).transpose(0, 1).contiguous()
+
+    def _forward_fused(self, kernels: Any, hidden_states: Tensor, valid: Optional[Tensor]) -> Tensor:
+        """`forward` for CPU inference with the compiled kernels (`polaris_planner.kernels`): the
+        masking, convolution + SiLU, softplus, scans, skip and gate run in two kernels between the
+        projections, which stay PyTorch matrix products. Same mathematics and masking as `forward`."""
+        convs, x_projs, dt_projs, a_logs, skips = zip(*self._directions())
+        batch, length, _ = hidden_states.shape
+        if valid is None:
+            valid = torch.ones(batch, length, dtype=torch.bool)
+        valid = valid.to(torch.bool).contiguous()
+        xz = F.linear(hidden_states.transpose(0, 1), self.in_proj.weight, self.in_proj.bias).contiguous()
+        conv_w = torch.stack([conv.weight.squeeze(1) for conv in convs])  # [K, d, W]
+        conv_b = torch.stack([conv.bias if conv.bias is not None else conv.weight.new_zeros(self.d_inner)
+                              for conv in convs])
+        u = kernels.mamba_conv_silu(xz, conv_w, conv_b, valid)  # [K, L, B, d]
+        n_dir = u.shape[0]
+        x_dbl = torch.bmm(u.view(n_dir, -1, self.d_inner), torch.stack([lin.weight.t() for lin in x_projs]))
+        dt_w = torch.stack([lin.weight.t() for lin in dt_projs])
+        dt_b = torch.stack([lin.bias for lin in dt_projs]).unsqueeze(1)
+        dt = torch.baddbmm(dt_b, x_dbl[..., : self.dt_rank], dt_w).view_as(u)
+        A = (-torch.exp(torch.stack(a_logs))).transpose(1, 2).contiguous()  # [K, N, d]
+        y = kernels.mamba_scan_gate(u, dt, A, x_dbl, self.dt_rank, torch.stack(skips), xz, valid)  # [L, B, d]
         return F.linear(y, self.out_proj.weight, self.out_proj.bias).transpose(0, 1).contiguous()
 
 

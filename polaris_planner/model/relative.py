@@ -36,7 +36,6 @@ from torch import Tensor
 from polaris_planner.kernels import fused_inference
 from polaris_planner.model.blocks import mlp
 
-
 # Pairs per row block: 8192 pairs x 128 channels x 4 bytes = 4 MB per block tensor. Measured (scene
 # encoder, N = 113, quiet machine, ms per sample): 2048 / 8192 / 32768 pairs / unblocked gave 56 / 55 /
 # 62 / 63 at batch 1 on 1 thread, 33 / 31 / 37 / 58 at batch 8 on 2 threads; unblocked, the
@@ -94,6 +93,8 @@ class RelativeAttentionLayer(nn.Module):
         q_mem = torch.einsum("bqhc,hcd->bqhd", q, w_k.view(h, dh, d))
         mask = None if key_valid is None else ~key_valid[:, None, :, None]  # (B, 1, N, 1)
         kernels = fused_inference(query, key, *edges)
+        if kernels is not None:
+            valid = key.new_ones(key.shape[:2], dtype=torch.bool) if key_valid is None else key_valid.contiguous()
         contexts, weight_sums, new_edges = [], [], []
         for rows, edge in zip(blocks, edges):
             memory = torch.matmul(edge, w_edge_t)  # the one per-pair projection
@@ -109,7 +110,10 @@ class RelativeAttentionLayer(nn.Module):
                     update = self.proj_edge(memory)
                     update += edge
                     new_edges.append(self.norm_edge(update))
-            context, weight_sum = self._attend(q_mem[:, rows], memory, mask)
+            if kernels is not None:
+                context, weight_sum = kernels.memory_attention(memory, q_mem[:, rows].contiguous(), valid)
+            else:
+                context, weight_sum = self._attend(q_mem[:, rows], memory, mask)
             contexts.append(context)
             weight_sums.append(weight_sum)
         # Value projection after the weighted sum (exact: it is linear); its bias scales with the

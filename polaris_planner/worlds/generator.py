@@ -8,8 +8,8 @@ is discarded and the next sub-seed tried, so nothing that fails a check is ever 
 from __future__ import annotations
 
 import hashlib
-import math
 import logging
+import math
 from multiprocessing import get_context
 from typing import Iterator, List, Optional, Sequence, Tuple
 

@@ -36,7 +36,6 @@ from polaris_planner.worlds.roads import (
     straight_line,
 )
 
-
 BAY_DEPTH = 3.0  # m of a kerbside pick-up/drop-off bay
 
 

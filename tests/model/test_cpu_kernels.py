@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from polaris_planner import kernels
 from polaris_planner.contract import collate, empty_sample
 from polaris_planner.model.config import PolarisConfig
-from polaris_planner.model.mamba import _selective_scan_fused, _selective_scan_torch
+from polaris_planner.model.mamba import Mamba
 from polaris_planner.model.polaris import Polaris
 from polaris_planner.model.relative import RelativeTransformer
 
@@ -24,38 +24,39 @@ needs_kernels = pytest.mark.skipif(
 )
 
 
-def _scan_inputs(k: int, length: int, batch: int, d: int, n: int, seed: int = 0):
-    g = torch.Generator().manual_seed(seed)
-    u = torch.randn(k, length, batch, d, generator=g)
-    delta = torch.rand(k, length, batch, d, generator=g) * 0.5
-    delta[:, :2, -1] = 0.0  # masked steps: the state is carried unchanged
-    A = -torch.rand(k, d, n, generator=g) * 4.0 - 0.1
-    Bm, Cm = torch.randn(k, length, batch, n, generator=g), torch.randn(k, length, batch, n, generator=g)
-    D = torch.randn(k, d, generator=g)
-    return u, delta, A, Bm, Cm, D
+@needs_kernels
+@pytest.mark.parametrize("bidirectional", [False, True])
+@pytest.mark.parametrize("masked", [False, True])
+def test_mamba_mixer_inference_matches_pytorch_path(bidirectional: bool, masked: bool) -> None:
+    torch.manual_seed(0)
+    mixer = Mamba(24, d_state=5, bidirectional=bidirectional)
+    with torch.no_grad():  # non-trivial conv biases, skips and decays
+        for p in mixer.parameters():
+            p.add_(torch.randn_like(p) * 0.1)
+    x = torch.randn(6, 11, 24)
+    valid = None
+    if masked:
+        valid = torch.ones(6, 11, dtype=torch.bool)
+        valid[1, :4] = False  # leading padding
+        valid[2, 7:] = False  # trailing padding
+        valid[3, 5] = False  # a gap
+        valid[4] = False  # nothing observed
+    reference = mixer(x, valid)  # gradient recorded: the PyTorch path
+    with torch.inference_mode():
+        fused = mixer(x, valid)
+    torch.testing.assert_close(fused, reference.detach(), rtol=1e-5, atol=1e-5)
+    if masked:
+        assert torch.all(fused[~valid] == 0)
 
 
 @needs_kernels
-@pytest.mark.parametrize("shape", [(1, 21, 33, 256, 16), (2, 7, 3, 24, 5), (1, 1, 1, 8, 3)])
-def test_scan_matches_pytorch_scan(shape) -> None:
-    inputs = _scan_inputs(*shape)
-    expected = _selective_scan_torch(*(t.double() for t in inputs))
-    with torch.no_grad():
-        got = _selective_scan_fused(OPS, *inputs)
-    assert got.dtype == torch.float32 and got.shape == expected.shape
-    torch.testing.assert_close(got.double(), expected, rtol=1e-5, atol=1e-5)
-
-
-@needs_kernels
-def test_scan_keeps_state_through_masked_steps() -> None:
-    """delta = 0 at a step: exp(0) = 1 and no input, so the state (and C . h) carry over unchanged."""
-    u, delta, A, Bm, Cm, D = _scan_inputs(1, 6, 2, 16, 4)
-    delta[:, 3] = 0.0
-    Cm[:, 3] = Cm[:, 2]
-    D.zero_()
-    with torch.no_grad():
-        y = _selective_scan_fused(OPS, u, delta, A, Bm, Cm, D)
-    torch.testing.assert_close(y[:, 3], y[:, 2], rtol=0, atol=0)
+def test_mamba_kernels_refuse_bad_input() -> None:
+    xz, valid = torch.randn(5, 3, 16), torch.ones(3, 5, dtype=torch.bool)
+    weight, bias = torch.randn(1, 8, 4), torch.randn(1, 8)
+    with pytest.raises(RuntimeError, match="valid must be"):
+        OPS.mamba_conv_silu(xz, weight, bias, valid.t().contiguous())
+    with pytest.raises(RuntimeError, match="weight must be"):
+        OPS.mamba_conv_silu(xz, torch.randn(3, 8, 4), bias, valid)
 
 
 def _pair_inputs(batch: int = 2, rows: int = 5, keys: int = 7, dim: int = 48, seed: int = 0):
@@ -100,9 +101,22 @@ def test_bad_input_is_refused_and_left_unchanged() -> None:
     with pytest.raises(RuntimeError, match="key_term must be"):
         OPS.add_layer_norm_gelu_(x, key_term[:, :3].contiguous(), query_term, weight, bias, 1e-5)
     assert torch.equal(x, before)
-    u, delta, A, Bm, Cm, D = _scan_inputs(1, 4, 2, 8, 3)
-    with pytest.raises(RuntimeError, match="A must be"):
-        OPS.selective_scan(u, delta, A, Bm, Cm, D)  # A not transposed to [K, N, d]
+
+
+@needs_kernels
+def test_memory_attention_matches_softmax_attention() -> None:
+    g = torch.Generator().manual_seed(2)
+    memory, q_mem = torch.randn(2, 3, 7, 16, generator=g), torch.randn(2, 3, 4, 16, generator=g)
+    valid = torch.ones(2, 7, dtype=torch.bool)
+    valid[1, 2:5] = False
+    scores = torch.einsum("brnd,brhd->brnh", memory, q_mem).masked_fill(~valid[:, None, :, None], float("-inf"))
+    weights = torch.softmax(scores, dim=2)
+    context, weight_sum = OPS.memory_attention(memory, q_mem, valid)
+    torch.testing.assert_close(context, torch.einsum("brnh,brnd->brhd", weights, memory), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(weight_sum, torch.ones(2, 3, 4, 1), rtol=0, atol=1e-6)
+    # Masked keys are never read: changing them changes nothing.
+    memory[1, :, 2:5] = 1e4
+    assert torch.equal(OPS.memory_attention(memory, q_mem, valid)[0][1], context[1])
 
 
 @needs_kernels

@@ -44,6 +44,7 @@ from nuplan.planning.simulation.trajectory.interpolated_trajectory import Interp
 from polaris_planner.checkpoints import DEFAULT_CHECKPOINT, CheckpointError, PolarisCheckpoint, load_model
 from polaris_planner.contract import collate
 from polaris_planner.features.augment import drop_ego_history
+from polaris_planner.kernels import cpu_kernels
 from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion import (
     ConversionConfig,
     NonFiniteTrajectoryError,
@@ -176,6 +177,8 @@ class PolarisPlanner(AbstractPlanner):
             retain_freed_memory()  # process-wide, like the thread count: see polaris_planner.runtime
         if self._model is None:
             self._load()
+        if self.device.type == "cpu":
+            cpu_kernels()  # built (first time on a machine) or loaded now, not inside the first step
         self._initialization = initialization
 
     # ---------------------------------------------------------------------------------- steps

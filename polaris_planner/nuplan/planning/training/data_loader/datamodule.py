@@ -13,9 +13,8 @@ import logging
 from typing import Any, Optional, Set
 
 import torch
-from torch.utils.data import Dataset
-
 from nuplan.planning.training.data_loader.datamodule import DataModule
+from torch.utils.data import Dataset
 
 logger = logging.getLogger(__name__)
 
