@@ -101,6 +101,43 @@ def cpu_kernels() -> Optional[Any]:
     return torch.ops.polaris_cpu
 
 
+@functools.lru_cache(maxsize=None)
+def _onednn_linear() -> Optional[Any]:
+    """PyTorch's oneDNN linear (`torch.ops.mkldnn._linear_pointwise`, the op TorchInductor lowers
+    linear layers to on CPU), if this build has it and it agrees with F.linear on a probe."""
+    if not torch.backends.mkldnn.is_available():
+        return None
+    try:
+        op = torch.ops.mkldnn._linear_pointwise
+        probe, weight, bias = torch.randn(3, 5, 4), torch.randn(6, 4), torch.randn(6)
+        with torch.no_grad():
+            plain = op(probe, weight, bias, "none", [], "")
+            with_gelu = op(probe, weight, bias, "gelu", [], "none")
+            expected = torch.nn.functional.linear(probe, weight, bias)
+        if not (torch.allclose(plain, expected, atol=1e-5) and
+                torch.allclose(with_gelu, torch.nn.functional.gelu(expected), atol=1e-5)):
+            raise RuntimeError("its results differ from F.linear")
+    except Exception as error:  # an older or newer PyTorch without this op or signature
+        logger.info("oneDNN linear unavailable (%s); inference uses F.linear", error)
+        return None
+    return op
+
+
+def inference_linear(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor] = None,
+                     gelu: bool = False) -> torch.Tensor:
+    """F.linear (then exact GELU when `gelu`) for inference on CPU. Through oneDNN where available:
+    on this project's 2-core machines its products at the pair-tensor sizes ran 8-11 % faster than
+    MKL's, the bias is added inside the product instead of copied into the output first, and the
+    GELU is applied while the output is still in cache. Call it only where `fused_inference` allowed."""
+    op = _onednn_linear()
+    if op is None:
+        out = torch.nn.functional.linear(x, weight, bias)
+        return torch.nn.functional.gelu(out) if gelu else out
+    if gelu:
+        return op(x, weight, bias, "gelu", [], "none")
+    return op(x, weight, bias, "none", [], "")
+
+
 def fused_inference(*tensors: torch.Tensor) -> Optional[Any]:
     """The kernels, if they may replace the PyTorch ops on these tensors: no gradient is being
     recorded and all are float32 CPU tensors. Otherwise None (take the PyTorch path)."""

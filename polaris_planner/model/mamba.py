@@ -32,7 +32,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-from polaris_planner.kernels import fused_inference
+from polaris_planner.kernels import fused_inference, inference_linear
 
 ScanFn = Callable[..., Tensor]
 ConvFn = Callable[..., Tensor]
@@ -364,7 +364,7 @@ class Mamba(nn.Module):
         if valid is None:
             valid = torch.ones(batch, length, dtype=torch.bool)
         valid = valid.to(torch.bool).contiguous()
-        xz = F.linear(hidden_states.transpose(0, 1), self.in_proj.weight, self.in_proj.bias).contiguous()
+        xz = inference_linear(hidden_states.transpose(0, 1).contiguous(), self.in_proj.weight, self.in_proj.bias)
         conv_w = torch.stack([conv.weight.squeeze(1) for conv in convs])  # [K, d, W]
         conv_b = torch.stack([conv.bias if conv.bias is not None else conv.weight.new_zeros(self.d_inner)
                               for conv in convs])
@@ -376,7 +376,7 @@ class Mamba(nn.Module):
         dt = torch.baddbmm(dt_b, x_dbl[..., : self.dt_rank], dt_w).view_as(u)
         A = (-torch.exp(torch.stack(a_logs))).transpose(1, 2).contiguous()  # [K, N, d]
         y = kernels.mamba_scan_gate(u, dt, A, x_dbl, self.dt_rank, torch.stack(skips), xz, valid)  # [L, B, d]
-        return F.linear(y, self.out_proj.weight, self.out_proj.bias).transpose(0, 1).contiguous()
+        return inference_linear(y, self.out_proj.weight, self.out_proj.bias).transpose(0, 1).contiguous()
 
 
 class RMSNorm(nn.Module):

@@ -33,7 +33,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-from polaris_planner.kernels import fused_inference
+from polaris_planner.kernels import fused_inference, inference_linear
 from polaris_planner.model.blocks import mlp
 
 # Pairs per row block: 8192 pairs x 128 channels x 4 bytes = 4 MB per block tensor. Measured (scene
@@ -83,7 +83,6 @@ class RelativeAttentionLayer(nn.Module):
         h, dh = self.num_heads, d // self.num_heads
         linear = self.proj_memory[0]
         e = self.edge_dim
-        w_edge_t = linear.weight[:, :e].t()
         key_term = F.linear(key, linear.weight[:, e:e + d])[:, None]  # (B, 1, N, D), once per token
         query_term = F.linear(query, linear.weight[:, e + d:], linear.bias)[:, :, None]  # (B, Q, 1, D)
         w_q, w_k, w_v = self.multihead_attn.in_proj_weight.chunk(3, dim=0)
@@ -91,31 +90,25 @@ class RelativeAttentionLayer(nn.Module):
         q = F.linear(query, w_q, b_q).view(b, q_len, h, dh) * (1.0 / math.sqrt(dh))
         # Key projection folded into the query: per-head queries in memory space (B, Q, H, D).
         q_mem = torch.einsum("bqhc,hcd->bqhd", q, w_k.view(h, dh, d))
-        mask = None if key_valid is None else ~key_valid[:, None, :, None]  # (B, 1, N, 1)
         kernels = fused_inference(query, key, *edges)
-        if kernels is not None:
+        if kernels is None:
+            mask = None if key_valid is None else ~key_valid[:, None, :, None]  # (B, 1, N, 1)
+            w_edge = linear.weight[:, :e]
+        else:
             valid = key.new_ones(key.shape[:2], dtype=torch.bool) if key_valid is None else key_valid.contiguous()
+            w_edge = linear.weight[:, :e].contiguous()
         contexts, weight_sums, new_edges = [], [], []
         for rows, edge in zip(blocks, edges):
-            memory = torch.matmul(edge, w_edge_t)  # the one per-pair projection
-            if kernels is not None:
-                self._memory_fused(kernels, memory, key_term, query_term[:, rows])
-                if self.update_edge:
-                    new_edges.append(self._edge_update_fused(kernels, memory, edge))
+            if kernels is None:
+                context, weight_sum, new_edge = self._pair_block(edge, w_edge, key_term, query_term[:, rows],
+                                                                 q_mem[:, rows], mask)
             else:
-                memory += key_term
-                memory += query_term[:, rows]
-                memory = self.proj_memory[2](self.proj_memory[1](memory))
-                if self.update_edge:
-                    update = self.proj_edge(memory)
-                    update += edge
-                    new_edges.append(self.norm_edge(update))
-            if kernels is not None:
-                context, weight_sum = kernels.memory_attention(memory, q_mem[:, rows].contiguous(), valid)
-            else:
-                context, weight_sum = self._attend(q_mem[:, rows], memory, mask)
+                context, weight_sum, new_edge = self._pair_block_fused(
+                    kernels, edge, w_edge, key_term, query_term[:, rows], q_mem[:, rows], valid
+                )
             contexts.append(context)
             weight_sums.append(weight_sum)
+            new_edges.append(new_edge)
         # Value projection after the weighted sum (exact: it is linear); its bias scales with the
         # total weight, which is 1 except under attention dropout.
         values = torch.einsum("bqhd,hcd->bqhc", torch.cat(contexts, dim=1), w_v.view(h, dh, d))
@@ -123,23 +116,43 @@ class RelativeAttentionLayer(nn.Module):
         attended = self.multihead_attn.out_proj(values.reshape(b, q_len, d))
         x = self.norm2(query + self.dropout(attended))
         x = self.norm3(x + self.dropout(self.linear2(self.dropout(F.gelu(self.linear1(x))))))
-        return x, (new_edges if self.update_edge else edges)
+        return x, (new_edges if self.update_edge else edges)  # type: ignore[return-value]
 
-    def _memory_fused(self, kernels: Any, memory: Tensor, key_term: Tensor, query_term: Tensor) -> None:
-        """In place: memory <- GELU(LN(memory + key_term + query_term)) in one pass (inference)."""
+    def _pair_block(
+        self, edge: Tensor, w_edge: Tensor, key_term: Tensor, query_term: Tensor, q_mem: Tensor, mask: Optional[Tensor]
+    ) -> Tuple[Tensor, Tensor, Optional[Tensor]]:
+        """One row block: its memories, its attention (context, weight sum) and its updated edges."""
+        memory = torch.matmul(edge, w_edge.t())  # the one per-pair projection
+        memory += key_term
+        memory += query_term
+        memory = self.proj_memory[2](self.proj_memory[1](memory))
+        new_edge = None
+        if self.update_edge:
+            update = self.proj_edge(memory)
+            update += edge
+            new_edge = self.norm_edge(update)
+        context, weight_sum = self._attend(q_mem, memory, mask)
+        return context, weight_sum, new_edge
+
+    def _pair_block_fused(
+        self, kernels: Any, edge: Tensor, w_edge: Tensor, key_term: Tensor, query_term: Tensor, q_mem: Tensor,
+        key_valid: Tensor,
+    ) -> Tuple[Tensor, Tensor, Optional[Tensor]]:
+        """`_pair_block` for inference: each LayerNorm/GELU chain and the attention in one kernel pass."""
+        memory = inference_linear(edge, w_edge)
         norm = self.proj_memory[1]
         kernels.add_layer_norm_gelu_(
             memory, key_term[:, 0].contiguous(), query_term[:, :, 0].contiguous(), norm.weight, norm.bias, norm.eps
         )
-
-    def _edge_update_fused(self, kernels: Any, memory: Tensor, edge: Tensor) -> Tensor:
-        """LN(edge + GELU(LN(W memory + b))) with one product and one pass (inference)."""
-        linear, norm = self.proj_edge[0], self.proj_edge[1]
-        update = torch.matmul(memory, linear.weight.t())
-        return kernels.bias_layer_norm_gelu_residual_layer_norm(
-            update, linear.bias, edge, norm.weight, norm.bias, norm.eps,
-            self.norm_edge.weight, self.norm_edge.bias, self.norm_edge.eps,
-        )
+        new_edge = None
+        if self.update_edge:
+            linear, norm = self.proj_edge[0], self.proj_edge[1]
+            new_edge = kernels.bias_layer_norm_gelu_residual_layer_norm(
+                inference_linear(memory, linear.weight), linear.bias, edge, norm.weight, norm.bias, norm.eps,
+                self.norm_edge.weight, self.norm_edge.bias, self.norm_edge.eps,
+            )
+        context, weight_sum = kernels.memory_attention(memory, q_mem.contiguous(), key_valid)
+        return context, weight_sum, new_edge
 
     def _attend(self, q_mem: Tensor, memory: Tensor, mask: Optional[Tensor]) -> Tuple[Tensor, Tensor]:
         """Attention weights of one row block over its memories and the weighted memory sum."""
