@@ -1,11 +1,11 @@
-// Fused CPU kernels for inference (no autograd): the selective scan and the row-wise
-// LayerNorm / GELU chains of the relative layers. Each replaces a sequence of PyTorch ops that
-// would otherwise stream the same tensor through memory several times (or, for the scan, issue
-// five small ops per time step). Compiled on first use by polaris_planner.kernels; the Python
-// implementations stay the reference and the training path.
+// Fused CPU kernels for inference (no autograd): Mamba's convolution and selective scan with their
+// gates, and the relative layers' row-wise LayerNorm / GELU chains and attention over pair memories.
+// Each replaces a sequence of PyTorch ops that would otherwise stream the same tensor through memory
+// several times (or, for the scan, issue five small ops per time step). Compiled on first use by
+// polaris_planner.kernels; the PyTorch implementations stay the reference and the training path.
 //
 // Built with -O3 -ffast-math -fopenmp and the host's instruction set: the inner loops over channels
-// are vectorised (expf through glibc's vector math library, erf as a branch-free rational function).
+// are vectorised (exp and erf as branch-free polynomials, log1p through glibc's vector math library).
 // Work is split with at::parallel_for over PyTorch's own OpenMP pool, so torch.set_num_threads
 // governs these kernels too. Only compile flags carry -ffast-math: linking with it would set the
 // process-wide flush-to-zero mode.
@@ -15,6 +15,8 @@
 #include <torch/library.h>
 
 #include <cmath>
+#include <cstdint>
+#include <cstring>
 #include <tuple>
 #include <vector>
 
@@ -48,6 +50,29 @@ inline float erf_rational(float x) {
   return x * p / q;
 }
 
+// exp by range reduction (x = n ln2 + r, |r| <= ln2 / 2) and a degree-6 Taylor polynomial, scaled by
+// 2^n built in the exponent bits: branch-free, so it vectorises inline; within 3e-7 relative of exp
+// (about 2 ulp, as glibc's vector expf's 2e-7) and half its cost here. Inputs are clamped to
+// [-87, 88], where float32 exp neither underflows to denormals nor overflows.
+inline float exp_poly(float x) {
+  x = std::fmin(std::fmax(x, -87.0f), 88.0f);
+  const float n = std::nearbyint(x * 1.44269504088896341f);
+  const float r = (x - n * 0.693145751953125f) - n * 1.428606765330187e-06f;  // ln 2 in two parts
+  float p = 1.3888889e-3f;
+  p = p * r + 8.3333333e-3f;
+  p = p * r + 4.1666667e-2f;
+  p = p * r + 1.6666667e-1f;
+  p = p * r + 0.5f;
+  p = p * r + 1.0f;
+  p = p * r + 1.0f;
+  const int32_t bits = (static_cast<int32_t>(n) + 127) << 23;
+  float scale;
+  std::memcpy(&scale, &bits, sizeof scale);
+  return p * scale;
+}
+
+inline float silu(float x) { return x / (1.0f + exp_poly(-x)); }
+
 inline float gelu(float x) { return 0.5f * x * (1.0f + erf_rational(x * static_cast<float>(M_SQRT1_2))); }
 
 // Mean and inverse standard deviation of one row (biased variance, two passes over values in cache).
@@ -61,54 +86,6 @@ inline void row_moments(const float* v, int64_t n, float eps, float& mean, float
     sq += d * d;
   }
   rstd = 1.0f / std::sqrt(sq / static_cast<float>(n) + eps);
-}
-
-// y = h_t-recurrence of Mamba's selective scan, for all directions and sequences at once.
-// u, delta [K, L, B, d]; A [K, N, d]; Bm, Cm [K, L, B, N]; D [K, d] -> y [K, L, B, d] with
-// h_t = exp(delta_t A) h_{t-1} + delta_t u_t B_t (h_{-1} = 0), y_t = C_t . h_t + D u_t.
-at::Tensor selective_scan(const at::Tensor& u, const at::Tensor& delta, const at::Tensor& A,
-                          const at::Tensor& Bm, const at::Tensor& Cm, const at::Tensor& D) {
-  for (auto [t, name] : {std::pair{u, "u"}, {delta, "delta"}, {A, "A"}, {Bm, "B"}, {Cm, "C"}, {D, "D"}})
-    check_float_cpu_contiguous(t, name);
-  TORCH_CHECK(u.dim() == 4 && delta.sizes() == u.sizes(), "u and delta must be [K, L, B, d] alike");
-  const int64_t K = u.size(0), L = u.size(1), B = u.size(2), d = u.size(3), N = A.size(1);
-  TORCH_CHECK(A.dim() == 3 && A.size(0) == K && A.size(2) == d, "A must be [K, N, d]");
-  TORCH_CHECK(Bm.dim() == 4 && Bm.size(0) == K && Bm.size(1) == L && Bm.size(2) == B && Bm.size(3) == N,
-              "B must be [K, L, B, N]");
-  TORCH_CHECK(Cm.sizes() == Bm.sizes(), "C must be shaped like B");
-  TORCH_CHECK(D.dim() == 2 && D.size(0) == K && D.size(1) == d, "D must be [K, d]");
-  at::Tensor y = at::empty_like(u);
-  const float *pu = u.data_ptr<float>(), *pdt = delta.data_ptr<float>(), *pA = A.data_ptr<float>();
-  const float *pB = Bm.data_ptr<float>(), *pC = Cm.data_ptr<float>(), *pD = D.data_ptr<float>();
-  float* py = y.data_ptr<float>();
-  at::parallel_for(0, K * B, 1, [&](int64_t begin, int64_t end) {
-    std::vector<float> state(N * d), dx(d);
-    for (int64_t task = begin; task < end; ++task) {
-      const int64_t k = task / B, b = task % B;
-      std::fill(state.begin(), state.end(), 0.0f);
-      const float* Ak = pA + k * N * d;
-      const float* Dk = pD + k * d;
-      for (int64_t t = 0; t < L; ++t) {
-        const int64_t row = (k * L + t) * B + b;
-        const float *ut = pu + row * d, *dt = pdt + row * d, *Bt = pB + row * N, *Ct = pC + row * N;
-        float* yt = py + row * d;
-        for (int64_t c = 0; c < d; ++c) {
-          dx[c] = dt[c] * ut[c];
-          yt[c] = Dk[c] * ut[c];
-        }
-        for (int64_t n = 0; n < N; ++n) {
-          const float bn = Bt[n], cn = Ct[n];
-          const float* An = Ak + n * d;
-          float* h = state.data() + n * d;
-          for (int64_t c = 0; c < d; ++c) {
-            h[c] = expf(dt[c] * An[c]) * h[c] + dx[c] * bn;
-            yt[c] += cn * h[c];
-          }
-        }
-      }
-    }
-  });
-  return y;
 }
 
 // In place: x <- GELU(LayerNorm(x + key_term + query_term)), the relative layer's pair memory.
@@ -217,7 +194,7 @@ std::tuple<at::Tensor, at::Tensor> memory_attention(const at::Tensor& memory, co
         }
         float total = 0.0f;
         for (int64_t j = 0; j < N; ++j) {
-          weights[j] = valid[j] ? expf(weights[j] - best) : 0.0f;
+          weights[j] = valid[j] ? exp_poly(weights[j] - best) : 0.0f;
           total += weights[j];
         }
         const float scale = total > 0.0f ? 1.0f / total : 0.0f;
@@ -272,7 +249,7 @@ at::Tensor mamba_conv_silu(const at::Tensor& xz, const at::Tensor& weight, const
         for (int64_t c = 0; c < d; ++c) acc[c] += wk[c * W + i] * xs[c];
       }
       float* out = pu + ((k * L + t) * B + b) * d;
-      for (int64_t c = 0; c < d; ++c) out[c] = acc[c] / (1.0f + expf(-acc[c]));
+      for (int64_t c = 0; c < d; ++c) out[c] = silu(acc[c]);
     }
   });
   return u;
@@ -319,7 +296,7 @@ at::Tensor mamba_scan_gate(const at::Tensor& u, const at::Tensor& dt, const at::
           if (pv[b * L + step]) {
             for (int64_t c = 0; c < d; ++c) {
               const float raw = dtt[c];
-              delta[c] = raw > 20.0f ? raw : log1pf(expf(raw));  // torch's softplus (threshold 20)
+              delta[c] = raw > 20.0f ? raw : log1pf(exp_poly(raw));  // torch's softplus (threshold 20)
             }
           } else {
             std::fill(delta.begin(), delta.end(), 0.0f);
@@ -333,7 +310,7 @@ at::Tensor mamba_scan_gate(const at::Tensor& u, const at::Tensor& dt, const at::
             const float* An = Ak + n * d;
             float* h = state.data() + n * d;
             for (int64_t c = 0; c < d; ++c) {
-              h[c] = expf(delta[c] * An[c]) * h[c] + dx[c] * bn;
+              h[c] = exp_poly(delta[c] * An[c]) * h[c] + dx[c] * bn;
               out[c] += cn * h[c];
             }
           }
@@ -348,7 +325,7 @@ at::Tensor mamba_scan_gate(const at::Tensor& u, const at::Tensor& dt, const at::
           continue;
         }
         const float* z = pxz + (t * B + b) * 2 * d + d;
-        for (int64_t c = 0; c < d; ++c) yt[c] *= z[c] / (1.0f + expf(-z[c]));
+        for (int64_t c = 0; c < d; ++c) yt[c] *= silu(z[c]);
       }
     }
   });
@@ -358,7 +335,6 @@ at::Tensor mamba_scan_gate(const at::Tensor& u, const at::Tensor& dt, const at::
 }  // namespace
 
 TORCH_LIBRARY(polaris_cpu, m) {
-  m.def("selective_scan(Tensor u, Tensor delta, Tensor A, Tensor B, Tensor C, Tensor D) -> Tensor", &selective_scan);
   m.def("add_layer_norm_gelu_(Tensor(a!) x, Tensor key_term, Tensor query_term, Tensor weight, Tensor bias, float eps) -> ()",
         &add_layer_norm_gelu_);
   m.def("bias_layer_norm_gelu_residual_layer_norm(Tensor x, Tensor bias, Tensor residual, Tensor weight1, "
