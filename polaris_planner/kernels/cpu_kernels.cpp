@@ -17,6 +17,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <optional>
 #include <tuple>
 #include <vector>
 
@@ -88,31 +89,45 @@ inline void row_moments(const float* v, int64_t n, float eps, float& mean, float
   rstd = 1.0f / std::sqrt(sq / static_cast<float>(n) + eps);
 }
 
-// In place: x <- GELU(LayerNorm(x + key_term + query_term)), the relative layer's pair memory.
-// x [Bt, R, N, D]; key_term [Bt, N, D]; query_term [Bt, R, D]; weight, bias [D].
-void add_layer_norm_gelu_(at::Tensor& x, const at::Tensor& key_term, const at::Tensor& query_term,
-                          const at::Tensor& weight, const at::Tensor& bias, double eps) {
-  for (auto [t, name] : {std::pair{x, "x"}, {key_term, "key_term"}, {query_term, "query_term"},
-                         {weight, "weight"}, {bias, "bias"}})
-    check_float_cpu_contiguous(t, name);
+// In place: x <- GELU(LayerNorm(x + key_term + query_term)), the relative layer's pair memory (and,
+// without the terms, a PointNet's LayerNorm + GELU). x [Bt, R, N, D]; key_term [Bt, N, D] or none;
+// query_term [Bt, R, D] or none; weight, bias [D].
+void add_layer_norm_gelu_(at::Tensor& x, const std::optional<at::Tensor>& key_term,
+                          const std::optional<at::Tensor>& query_term, const at::Tensor& weight,
+                          const at::Tensor& bias, double eps) {
+  for (auto [t, name] : {std::pair{x, "x"}, {weight, "weight"}, {bias, "bias"}}) check_float_cpu_contiguous(t, name);
   TORCH_CHECK(x.dim() == 4, "x must be [B, rows, keys, D]");
   const int64_t Bt = x.size(0), R = x.size(1), N = x.size(2), D = x.size(3);
   TORCH_CHECK(D <= kMaxChannels, "at most ", kMaxChannels, " channels");
-  TORCH_CHECK(key_term.dim() == 3 && key_term.size(0) == Bt && key_term.size(1) == N && key_term.size(2) == D,
-              "key_term must be [B, keys, D]");
-  TORCH_CHECK(query_term.dim() == 3 && query_term.size(0) == Bt && query_term.size(1) == R && query_term.size(2) == D,
-              "query_term must be [B, rows, D]");
+  if (key_term) {
+    check_float_cpu_contiguous(*key_term, "key_term");
+    TORCH_CHECK(key_term->dim() == 3 && key_term->size(0) == Bt && key_term->size(1) == N && key_term->size(2) == D,
+                "key_term must be [B, keys, D]");
+  }
+  if (query_term) {
+    check_float_cpu_contiguous(*query_term, "query_term");
+    TORCH_CHECK(query_term->dim() == 3 && query_term->size(0) == Bt && query_term->size(1) == R &&
+                    query_term->size(2) == D,
+                "query_term must be [B, rows, D]");
+  }
   TORCH_CHECK(weight.numel() == D && bias.numel() == D, "weight and bias must have D elements");
   float* px = x.data_ptr<float>();
-  const float *pk = key_term.data_ptr<float>(), *pq = query_term.data_ptr<float>();
+  const float* pk = key_term ? key_term->data_ptr<float>() : nullptr;
+  const float* pq = query_term ? query_term->data_ptr<float>() : nullptr;
   const float *pw = weight.data_ptr<float>(), *pb = bias.data_ptr<float>();
   const float e = static_cast<float>(eps);
   at::parallel_for(0, Bt * R * N, 64, [&](int64_t begin, int64_t end) {
     for (int64_t row = begin; row < end; ++row) {
       const int64_t n = row % N, r = (row / N) % R, b = row / (N * R);
       float* v = px + row * D;
-      const float *kv = pk + (b * N + n) * D, *qv = pq + (b * R + r) * D;
-      for (int64_t c = 0; c < D; ++c) v[c] += kv[c] + qv[c];
+      if (pk) {
+        const float* kv = pk + (b * N + n) * D;
+        for (int64_t c = 0; c < D; ++c) v[c] += kv[c];
+      }
+      if (pq) {
+        const float* qv = pq + (b * R + r) * D;
+        for (int64_t c = 0; c < D; ++c) v[c] += qv[c];
+      }
       float mean, rstd;
       row_moments(v, D, e, mean, rstd);
       for (int64_t c = 0; c < D; ++c) v[c] = gelu((v[c] - mean) * rstd * pw[c] + pb[c]);
@@ -335,7 +350,8 @@ at::Tensor mamba_scan_gate(const at::Tensor& u, const at::Tensor& dt, const at::
 }  // namespace
 
 TORCH_LIBRARY(polaris_cpu, m) {
-  m.def("add_layer_norm_gelu_(Tensor(a!) x, Tensor key_term, Tensor query_term, Tensor weight, Tensor bias, float eps) -> ()",
+  m.def("add_layer_norm_gelu_(Tensor(a!) x, Tensor? key_term, Tensor? query_term, Tensor weight, Tensor bias, float eps) "
+        "-> ()",
         &add_layer_norm_gelu_);
   m.def("bias_layer_norm_gelu_residual_layer_norm(Tensor x, Tensor bias, Tensor residual, Tensor weight1, "
         "Tensor bias1, float eps1, Tensor weight2, Tensor bias2, float eps2) -> Tensor",

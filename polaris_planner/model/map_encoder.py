@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
+from polaris_planner.kernels import fused_inference, inference_linear
 from polaris_planner.model.blocks import mlp
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.inputs import map_point_dim
@@ -35,14 +38,35 @@ class PointNet(nn.Module):
     def forward(self, points: Tensor, valid: Tensor) -> Tensor:
         """points (E, P, C), valid (E, P) -> (E, out_dim)."""
         points = _fill_invalid_with_first_valid(points, valid)
-        h = self.first(points)
-        pooled = h.amax(dim=1)
-        fuse, norm = self.second[0], self.second[1]
-        w_point, w_pooled = fuse.weight[:, : self.pool_dim], fuse.weight[:, self.pool_dim :]
-        h = F.linear(h, w_point)
-        h += F.linear(pooled, w_pooled, fuse.bias)[:, None, :]
-        out = self.second[3](F.gelu(norm(h))).amax(dim=1)
+        kernels = fused_inference(points)
+        if kernels is not None:
+            out = self._pool_fused(kernels, points)
+        else:
+            h = self.first(points)
+            pooled = h.amax(dim=1)
+            fuse, norm = self.second[0], self.second[1]
+            w_point, w_pooled = fuse.weight[:, : self.pool_dim], fuse.weight[:, self.pool_dim :]
+            h = F.linear(h, w_point)
+            h += F.linear(pooled, w_pooled, fuse.bias)[:, None, :]
+            out = self.second[3](F.gelu(norm(h))).amax(dim=1)
         return torch.where(valid.any(dim=1, keepdim=True), out, 0.0)
+
+    def _pool_fused(self, kernels: Any, points: Tensor) -> Tensor:
+        """The two MLPs and pools of `forward` for CPU inference: oneDNN products, and each
+        LayerNorm + GELU (with the pooled term added first) in one kernel pass."""
+        first_in, first_norm, _, first_out = self.first
+        fuse, norm, _, out = self.second
+        h = inference_linear(points, first_in.weight, first_in.bias)
+        kernels.add_layer_norm_gelu_(h[None], None, None, first_norm.weight, first_norm.bias, first_norm.eps)
+        h = inference_linear(h, first_out.weight, first_out.bias)
+        pooled = h.amax(dim=1)
+        w_point = fuse.weight[:, : self.pool_dim].contiguous()
+        w_pooled = fuse.weight[:, self.pool_dim :].contiguous()
+        h = inference_linear(h, w_point)
+        kernels.add_layer_norm_gelu_(
+            h[None], None, inference_linear(pooled, w_pooled, fuse.bias)[None], norm.weight, norm.bias, norm.eps
+        )
+        return inference_linear(h, out.weight, out.bias).amax(dim=1)
 
 
 def _fill_invalid_with_first_valid(points: Tensor, valid: Tensor) -> Tensor:
