@@ -123,13 +123,18 @@ def _onednn_linear() -> Optional[Any]:
     return op
 
 
+# Rows from which oneDNN's product pays: below, its ~30-40 us call overhead exceeds what it saves
+# (measured on this project's 2-core machines: 6-693 rows slower than F.linear, 1600-8136 rows faster).
+ONEDNN_MIN_ROWS = 1024
+
+
 def inference_linear(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor] = None,
                      gelu: bool = False) -> torch.Tensor:
-    """F.linear (then exact GELU when `gelu`) for inference on CPU. Through oneDNN where available:
-    on this project's 2-core machines its products at the pair-tensor sizes ran 8-11 % faster than
-    MKL's, the bias is added inside the product instead of copied into the output first, and the
-    GELU is applied while the output is still in cache. Call it only where `fused_inference` allowed."""
-    op = _onednn_linear()
+    """F.linear (then exact GELU when `gelu`) for inference on CPU. Large products go through oneDNN
+    where available: at the pair-tensor sizes they ran 8-11 % faster than MKL's on this project's
+    2-core machines, the bias is added inside the product instead of copied into the output first, and
+    the GELU is applied while the output is still in cache. Call it only where `fused_inference` allowed."""
+    op = _onednn_linear() if x.numel() >= ONEDNN_MIN_ROWS * x.shape[-1] else None
     if op is None:
         out = torch.nn.functional.linear(x, weight, bias)
         return torch.nn.functional.gelu(out) if gelu else out
