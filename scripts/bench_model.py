@@ -5,8 +5,12 @@ Sizes (issue 2): nuPlan-like = ego + 32 agents x 21 history steps, 80 map elemen
 The machine may be shared: a 2048 x 2048 fp32 matmul is timed before and after as a load indicator
 (about 300 GFLOP/s on a quiet 2-core machine of this kind).
 
-    python scripts/bench_model.py            # human-readable table
-    python scripts/bench_model.py --json     # one JSON object
+    python scripts/bench_model.py               # human-readable table
+    python scripts/bench_model.py --json        # one JSON object
+    python scripts/bench_model.py --reference   # also each case with the compiled CPU kernels off
+
+At inference the network runs the compiled CPU kernels of `polaris_planner.kernels` where they build;
+`kernels` / `fused_cpu_kernels` says whether they ran.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from polaris_planner import kernels
 from polaris_planner.contract import PolarisBatch, collate, empty_sample
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.polaris import Polaris
@@ -166,6 +171,7 @@ def bench_case(case: Case, repeats: int, warmup: int, threads: int, keep_freed: 
             times.append((time.perf_counter() - start) * 1e3)
             cpu_times.append((time.process_time() - cpu_start) * 1e3)
     peak_mb = (_read_status_kb("VmHWM") - resident_before) / 1024.0
+    fused = kernels.cpu_kernels() is not None
     split = {name: timer.totals[name] * 1e3 / repeats for name in COMPONENTS}
     split["inputs_and_glue"] = sum(times) / repeats - sum(split.values())
     return {
@@ -177,11 +183,16 @@ def bench_case(case: Case, repeats: int, warmup: int, threads: int, keep_freed: 
         "cpu_median": statistics.median(cpu_times),
         "peak_memory_mb": peak_mb,
         "components_ms": split,
+        # Whether the compiled CPU kernels ran (polaris_planner.kernels; off with POLARIS_CPU_KERNELS=0).
+        "fused_cpu_kernels": fused,
     }
 
 
-def run(repeats: int, warmup: int, threads: int, cases: List[Case], keep_freed: bool) -> Dict[str, object]:
-    """All cases, each in its own process (clean memory high-water mark, no allocator carry-over)."""
+def run(
+    repeats: int, warmup: int, threads: int, cases: List[Case], keep_freed: bool, reference: bool
+) -> Dict[str, object]:
+    """All cases, each in its own process (clean memory high-water mark, no allocator carry-over);
+    with `reference`, each case again with the compiled kernels off (`<case>_pytorch`)."""
     torch.set_num_threads(threads)
     result: Dict[str, object] = {"threads": threads, "repeats": repeats, "retain_freed_memory": keep_freed}
     result["load_average_before"] = os.getloadavg()[0]
@@ -190,11 +201,13 @@ def run(repeats: int, warmup: int, threads: int, cases: List[Case], keep_freed: 
         preset: sum(p.numel() for p in Polaris(make_config(preset)).parameters()) for preset in ("av2", "nuplan")
     }
     forward: Dict[str, object] = {}
-    for case in tqdm(cases, desc="cases", disable=None):
+    runs = [(case, False) for case in cases] + ([(case, True) for case in cases] if reference else [])
+    for case, pytorch_only in tqdm(runs, desc="cases", disable=None):
         command = [sys.executable, __file__, "--worker", case.name, "--repeats", str(repeats),
                    "--warmup", str(warmup), "--threads", str(threads)] + ([] if keep_freed else ["--default-allocator"])
-        done = subprocess.run(command, check=True, capture_output=True, text=True)
-        forward[case.name] = json.loads(done.stdout)
+        env = dict(os.environ, **{kernels.SWITCH: "0"}) if pytorch_only else None
+        done = subprocess.run(command, check=True, capture_output=True, text=True, env=env)
+        forward[case.name + ("_pytorch" if pytorch_only else "")] = json.loads(done.stdout)
     result["forward_ms"] = forward
     result["matmul_gflops_after"] = matmul_gflops()
     result["load_average_after"] = os.getloadavg()[0]
@@ -208,10 +221,11 @@ def print_human(result: Dict[str, object]) -> None:
           f"{'freed memory retained for reuse' if result['retain_freed_memory'] else 'default allocator'}")
     for preset, count in result["params"].items():
         print(f"parameters {preset:7s} {count:,}")
-    print(f"{'case':10s} {'median':>8s} {'min':>8s} {'/sample':>8s} {'cpu':>8s} {'peak MB':>8s}  components (ms)")
+    print(f"{'case':17s} {'kernels':>7s} {'median':>8s} {'min':>8s} {'/sample':>8s} {'cpu':>8s} {'peak MB':>8s}  "
+          "components (ms)")
     for name, r in result["forward_ms"].items():
         parts = " ".join(f"{k}={v:.1f}" for k, v in r["components_ms"].items())
-        print(f"{name:10s} {r['median']:8.1f} {r['min']:8.1f} {r['median_per_sample']:8.1f} {r['cpu_median']:8.1f} "
+        print(f"{name:17s} {'yes' if r['fused_cpu_kernels'] else 'no':>7s} {r['median']:8.1f} {r['min']:8.1f} {r['median_per_sample']:8.1f} {r['cpu_median']:8.1f} "
               f"{r['peak_memory_mb']:8.1f}  {parts}")
 
 
@@ -224,6 +238,9 @@ def main() -> None:
     parser.add_argument("--cases", nargs="*", default=[c.name for c in CASES], choices=[c.name for c in CASES])
     parser.add_argument("--default-allocator", action="store_true",
                         help="leave glibc's malloc settings as they are (the planner keeps freed memory for reuse)")
+    parser.add_argument("--reference", action="store_true",
+                        help="also time every case with the compiled CPU kernels off (PyTorch ops only), "
+                             "reported as <case>_pytorch")
     parser.add_argument("--worker", choices=[c.name for c in CASES], help=argparse.SUPPRESS)
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -232,7 +249,7 @@ def main() -> None:
         print(json.dumps(bench_case(case, args.repeats, args.warmup, args.threads, not args.default_allocator)))
         return
     cases = [c for c in CASES if c.name in args.cases]
-    result = run(args.repeats, args.warmup, args.threads, cases, not args.default_allocator)
+    result = run(args.repeats, args.warmup, args.threads, cases, not args.default_allocator, args.reference)
     if args.json:
         print(json.dumps(result))
     else:

@@ -15,6 +15,7 @@ from polaris_planner import kernels
 from polaris_planner.contract import collate, empty_sample
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.mamba import Mamba
+from polaris_planner.model.map_encoder import PointNet
 from polaris_planner.model.polaris import Polaris
 from polaris_planner.model.relative import RelativeTransformer
 
@@ -190,3 +191,30 @@ def test_a_failed_build_falls_back_with_a_warning(tmp_path, monkeypatch, caplog)
         assert kernels.cpu_kernels.__wrapped__() is None
     assert "fused CPU kernels unavailable" in caplog.text
     assert os.environ.get("PATH") == path_before
+
+
+@pytest.mark.parametrize("rows", [6, kernels.ONEDNN_MIN_ROWS + 3])
+@pytest.mark.parametrize("gelu", [False, True])
+def test_inference_linear_matches_linear(rows: int, gelu: bool) -> None:
+    """Below ONEDNN_MIN_ROWS it is F.linear itself; above, oneDNN's product where PyTorch has it."""
+    g = torch.Generator().manual_seed(4)
+    x, weight, bias = torch.randn(1, rows, 24, generator=g), torch.randn(40, 24, generator=g), torch.randn(40, generator=g)
+    expected = F.linear(x, weight, bias)
+    expected = F.gelu(expected) if gelu else expected
+    with torch.inference_mode():
+        got = kernels.inference_linear(x, weight, bias, gelu=gelu)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+
+
+@needs_kernels
+def test_pointnet_inference_matches_training_path() -> None:
+    torch.manual_seed(1)
+    net = PointNet(6, 32, 48, 40).eval()
+    points = torch.randn(9, 7, 6)
+    valid = torch.rand(9, 7) > 0.3
+    valid[0] = False  # an element without any valid point gives 0
+    reference = net(points, valid)
+    with torch.inference_mode():
+        fused = net(points, valid)
+    torch.testing.assert_close(fused, reference.detach(), rtol=1e-5, atol=1e-5)
+    assert torch.all(fused[0] == 0)
