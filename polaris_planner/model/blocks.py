@@ -8,26 +8,10 @@ import torch
 import torch.nn as nn
 from torch import Tensor
 
-from polaris_planner.kernels import fused_inference, inference_linear
 
-
-class MLP(nn.Sequential):
-    """Linear -> GELU -> Linear (parameters `0.*`, `2.*`); at CPU inference the first product and its
-    GELU run as one oneDNN call (`polaris_planner.kernels.inference_linear`)."""
-
-    def __init__(self, in_dim: int, hidden_dim: int, out_dim: int) -> None:
-        super().__init__(nn.Linear(in_dim, hidden_dim), nn.GELU(), nn.Linear(hidden_dim, out_dim))
-
-    def forward(self, x: Tensor) -> Tensor:
-        if fused_inference(x) is None:
-            return super().forward(x)
-        first, last = self[0], self[2]
-        return inference_linear(inference_linear(x, first.weight, first.bias, gelu=True), last.weight, last.bias)
-
-
-def mlp(in_dim: int, hidden_dim: int, out_dim: int) -> MLP:
-    """The network's standard two-layer embedding / head."""
-    return MLP(in_dim, hidden_dim, out_dim)
+def mlp(in_dim: int, hidden_dim: int, out_dim: int) -> nn.Sequential:
+    """Linear -> GELU -> Linear: the network's standard two-layer embedding / head."""
+    return nn.Sequential(nn.Linear(in_dim, hidden_dim), nn.GELU(), nn.Linear(hidden_dim, out_dim))
 
 
 class DropPath(nn.Module):

@@ -188,7 +188,15 @@ class RelativeTransformer(nn.Module):
         the queries' updates layer by layer); edge_input (B, Q, N, E); key_valid (B, N) bool."""
         b, q_len, n, _ = edge_input.shape
         blocks = row_blocks(b, q_len, n)
-        edges = [self.edge_embed(edge_input[:, rows]) for rows in blocks]
+        edges = [self._embed_edges(edge_input[:, rows]) for rows in blocks]
         for layer in self.layers:
             query, edges = layer(query, query if key is None else key, edges, blocks, key_valid)
         return query
+
+    def _embed_edges(self, edge_input: Tensor) -> Tensor:
+        """The edge MLP; at CPU inference its first product and GELU in one oneDNN call."""
+        if fused_inference(edge_input) is None:
+            return self.edge_embed(edge_input)
+        first, last = self.edge_embed[0], self.edge_embed[2]
+        hidden = inference_linear(edge_input.contiguous(), first.weight, first.bias, gelu=True)
+        return inference_linear(hidden, last.weight, last.bias)
