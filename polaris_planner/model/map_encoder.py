@@ -52,21 +52,24 @@ class PointNet(nn.Module):
         return torch.where(valid.any(dim=1, keepdim=True), out, 0.0)
 
     def _pool_fused(self, kernels: Any, points: Tensor) -> Tensor:
-        """The two MLPs and pools of `forward` for CPU inference: oneDNN products, and each
-        LayerNorm + GELU (with the pooled term added first) in one kernel pass."""
+        """The two MLPs and pools of `forward` for CPU inference: oneDNN products, each LayerNorm +
+        GELU (with the pooled term added first) in one kernel pass, and the first MLP's output layer
+        folded into the second's per-point product, which is linear in it: with g the hidden point
+        features, h = W_o g + b_o and W_p h = (W_p W_o) g + W_p b_o, so one product of g with
+        [W_o; W_p W_o] gives both (a quarter fewer multiply-adds per point)."""
         first_in, first_norm, _, first_out = self.first
         fuse, norm, _, out = self.second
-        h = inference_linear(points, first_in.weight, first_in.bias)
-        kernels.add_layer_norm_gelu_(h[None], None, None, first_norm.weight, first_norm.bias, first_norm.eps)
-        h = inference_linear(h, first_out.weight, first_out.bias)
+        g = inference_linear(points, first_in.weight, first_in.bias)
+        kernels.add_layer_norm_gelu_(g[None], None, None, first_norm.weight, first_norm.bias, first_norm.eps)
+        w_point, w_pooled = fuse.weight[:, : self.pool_dim], fuse.weight[:, self.pool_dim :]
+        stacked_weight = torch.cat([first_out.weight, w_point @ first_out.weight])
+        stacked_bias = torch.cat([first_out.bias, torch.zeros_like(first_out.bias)])
+        h, point_term = inference_linear(g, stacked_weight, stacked_bias).split(self.pool_dim, dim=-1)
         pooled = h.amax(dim=1)
-        w_point = fuse.weight[:, : self.pool_dim].contiguous()
-        w_pooled = fuse.weight[:, self.pool_dim :].contiguous()
-        h = inference_linear(h, w_point)
-        kernels.add_layer_norm_gelu_(
-            h[None], None, inference_linear(pooled, w_pooled, fuse.bias)[None], norm.weight, norm.bias, norm.eps
-        )
-        return inference_linear(h, out.weight, out.bias).amax(dim=1)
+        element_term = F.linear(pooled, w_pooled, fuse.bias) + F.linear(first_out.bias, w_point)
+        point_term = point_term.contiguous()
+        kernels.add_layer_norm_gelu_(point_term[None], None, element_term[None], norm.weight, norm.bias, norm.eps)
+        return inference_linear(point_term, out.weight, out.bias).amax(dim=1)
 
 
 def _fill_invalid_with_first_valid(points: Tensor, valid: Tensor) -> Tensor:
