@@ -31,7 +31,11 @@ logger = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("cpu_kernels.cpp")
 SWITCH = "POLARIS_CPU_KERNELS"
-COMPILE_FLAGS = ("-O3", "-march=native", "-ffast-math", "-fopenmp")
+# -mrecip (x86 only): reciprocal estimates refined by a Newton step for the divisions in erf and SiLU,
+# ~10 % off the row kernels; -ffast-math already permits the rounding it changes.
+COMPILE_FLAGS = ("-O3", "-march=native", "-ffast-math", "-fopenmp") + (
+    ("-mrecip",) if platform.machine().lower() in ("x86_64", "amd64") else ()
+)
 LINK_FLAGS = ("-fopenmp",)  # no -ffast-math here: it would link crtfastmath and flush denormals process-wide
 
 
