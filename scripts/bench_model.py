@@ -8,6 +8,7 @@ The machine may be shared: a 2048 x 2048 fp32 matmul is timed before and after a
     python scripts/bench_model.py               # human-readable table
     python scripts/bench_model.py --json        # one JSON object
     python scripts/bench_model.py --reference   # also each case with the compiled CPU kernels off
+    python scripts/bench_model.py --reference --rounds 5 --cases nuplan_b1   # alternating, pooled
 
 At inference the network runs the compiled CPU kernels of `polaris_planner.kernels` where they build;
 `kernels` / `fused_cpu_kernels` says whether they ran.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import itertools
 import json
 import logging
 import os
@@ -175,6 +177,8 @@ def bench_case(case: Case, repeats: int, warmup: int, threads: int, keep_freed: 
     split = {name: timer.totals[name] * 1e3 / repeats for name in COMPONENTS}
     split["inputs_and_glue"] = sum(times) / repeats - sum(split.values())
     return {
+        "times_ms": times,
+        "cpu_times_ms": cpu_times,
         "median": statistics.median(times),
         "min": min(times),
         "median_per_sample": statistics.median(times) / case.batch,
@@ -188,27 +192,46 @@ def bench_case(case: Case, repeats: int, warmup: int, threads: int, keep_freed: 
     }
 
 
+def _merge_rounds(rounds: List[Dict[str, object]], batch: int) -> Dict[str, object]:
+    """One case's result over several fresh-process rounds: statistics of all timed passes pooled,
+    component times and peak memory averaged."""
+    times = [t for r in rounds for t in r["times_ms"]]
+    cpu_times = [t for r in rounds for t in r["cpu_times_ms"]]
+    merged = dict(rounds[0])
+    merged.update(
+        median=statistics.median(times), min=min(times), median_per_sample=statistics.median(times) / batch,
+        cpu_median=statistics.median(cpu_times), times_ms=times, cpu_times_ms=cpu_times, rounds=len(rounds),
+        peak_memory_mb=statistics.mean(r["peak_memory_mb"] for r in rounds),
+        components_ms={k: statistics.mean(r["components_ms"][k] for r in rounds) for k in rounds[0]["components_ms"]},
+    )
+    return merged
+
+
 def run(
-    repeats: int, warmup: int, threads: int, cases: List[Case], keep_freed: bool, reference: bool
+    repeats: int, warmup: int, threads: int, cases: List[Case], keep_freed: bool, reference: bool, rounds: int = 1
 ) -> Dict[str, object]:
     """All cases, each in its own process (clean memory high-water mark, no allocator carry-over);
-    with `reference`, each case again with the compiled kernels off (`<case>_pytorch`)."""
+    with `reference`, each case again with the compiled kernels off (`<case>_pytorch`). With several
+    `rounds` the processes alternate (case, its reference, next case, ...) round after round, so that
+    a load change on the shared machine falls on both variants alike."""
     torch.set_num_threads(threads)
-    result: Dict[str, object] = {"threads": threads, "repeats": repeats, "retain_freed_memory": keep_freed}
+    result: Dict[str, object] = {"threads": threads, "repeats": repeats, "rounds": rounds,
+                                 "retain_freed_memory": keep_freed}
     result["load_average_before"] = os.getloadavg()[0]
     result["matmul_gflops_before"] = matmul_gflops()
     result["params"] = {
         preset: sum(p.numel() for p in Polaris(make_config(preset)).parameters()) for preset in ("av2", "nuplan")
     }
-    forward: Dict[str, object] = {}
-    runs = [(case, False) for case in cases] + ([(case, True) for case in cases] if reference else [])
-    for case, pytorch_only in tqdm(runs, desc="cases", disable=None):
+    variants = [(case, pytorch_only) for case in cases for pytorch_only in ((False, True) if reference else (False,))]
+    collected: Dict[str, List[Dict[str, object]]] = {}
+    for _, (case, pytorch_only) in tqdm(list(itertools.product(range(rounds), variants)), desc="runs", disable=None):
         command = [sys.executable, __file__, "--worker", case.name, "--repeats", str(repeats),
                    "--warmup", str(warmup), "--threads", str(threads)] + ([] if keep_freed else ["--default-allocator"])
         env = dict(os.environ, **{kernels.SWITCH: "0"}) if pytorch_only else None
         done = subprocess.run(command, check=True, capture_output=True, text=True, env=env)
-        forward[case.name + ("_pytorch" if pytorch_only else "")] = json.loads(done.stdout)
-    result["forward_ms"] = forward
+        collected.setdefault(case.name + ("_pytorch" if pytorch_only else ""), []).append(json.loads(done.stdout))
+    batches = {case.name + suffix: case.batch for case in cases for suffix in ("", "_pytorch")}
+    result["forward_ms"] = {name: _merge_rounds(r, batches[name]) for name, r in collected.items()}
     result["matmul_gflops_after"] = matmul_gflops()
     result["load_average_after"] = os.getloadavg()[0]
     return result
@@ -241,6 +264,8 @@ def main() -> None:
     parser.add_argument("--reference", action="store_true",
                         help="also time every case with the compiled CPU kernels off (PyTorch ops only), "
                              "reported as <case>_pytorch")
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="fresh processes per case (alternating with --reference); statistics pool all passes")
     parser.add_argument("--worker", choices=[c.name for c in CASES], help=argparse.SUPPRESS)
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -249,7 +274,7 @@ def main() -> None:
         print(json.dumps(bench_case(case, args.repeats, args.warmup, args.threads, not args.default_allocator)))
         return
     cases = [c for c in CASES if c.name in args.cases]
-    result = run(args.repeats, args.warmup, args.threads, cases, not args.default_allocator, args.reference)
+    result = run(args.repeats, args.warmup, args.threads, cases, not args.default_allocator, args.reference, args.rounds)
     if args.json:
         print(json.dumps(result))
     else:
