@@ -89,12 +89,11 @@ inline void row_moments(const float* v, int64_t n, float eps, float& mean, float
   rstd = 1.0f / std::sqrt(sq / static_cast<float>(n) + eps);
 }
 
-// In place: x <- GELU(LayerNorm(x + key_term + query_term)), the relative layer's pair memory (and,
-// without the terms, a PointNet's LayerNorm + GELU). x [Bt, R, N, D]; key_term [Bt, N, D] or none;
-// query_term [Bt, R, D] or none; weight, bias [D].
-void add_layer_norm_gelu_(at::Tensor& x, const std::optional<at::Tensor>& key_term,
-                          const std::optional<at::Tensor>& query_term, const at::Tensor& weight,
-                          const at::Tensor& bias, double eps) {
+// Checks shared by the pair-memory kernels: x [Bt, R, N, D]; key_term [Bt, N, D] and query_term
+// [Bt, R, D], each optional; weight, bias [D].
+void check_memory_inputs(const at::Tensor& x, const std::optional<at::Tensor>& key_term,
+                         const std::optional<at::Tensor>& query_term, const at::Tensor& weight,
+                         const at::Tensor& bias) {
   for (auto [t, name] : {std::pair{x, "x"}, {weight, "weight"}, {bias, "bias"}}) check_float_cpu_contiguous(t, name);
   TORCH_CHECK(x.dim() == 4, "x must be [B, rows, keys, D]");
   const int64_t Bt = x.size(0), R = x.size(1), N = x.size(2), D = x.size(3);
@@ -111,6 +110,28 @@ void add_layer_norm_gelu_(at::Tensor& x, const std::optional<at::Tensor>& key_te
                 "query_term must be [B, rows, D]");
   }
   TORCH_CHECK(weight.numel() == D && bias.numel() == D, "weight and bias must have D elements");
+}
+
+// v <- GELU(LayerNorm(v + kv + qv)) for one row of D values; kv, qv may be null.
+inline void add_layer_norm_gelu_row(float* v, const float* kv, const float* qv, const float* w, const float* b,
+                                    int64_t D, float eps) {
+  if (kv)
+    for (int64_t c = 0; c < D; ++c) v[c] += kv[c];
+  if (qv)
+    for (int64_t c = 0; c < D; ++c) v[c] += qv[c];
+  float mean, rstd;
+  row_moments(v, D, eps, mean, rstd);
+  for (int64_t c = 0; c < D; ++c) v[c] = gelu((v[c] - mean) * rstd * w[c] + b[c]);
+}
+
+// In place: x <- GELU(LayerNorm(x + key_term + query_term)), the relative layer's pair memory (and,
+// without the terms, a PointNet's LayerNorm + GELU). x [Bt, R, N, D]; key_term [Bt, N, D] or none;
+// query_term [Bt, R, D] or none; weight, bias [D].
+void add_layer_norm_gelu_(at::Tensor& x, const std::optional<at::Tensor>& key_term,
+                          const std::optional<at::Tensor>& query_term, const at::Tensor& weight,
+                          const at::Tensor& bias, double eps) {
+  check_memory_inputs(x, key_term, query_term, weight, bias);
+  const int64_t Bt = x.size(0), R = x.size(1), N = x.size(2), D = x.size(3);
   float* px = x.data_ptr<float>();
   const float* pk = key_term ? key_term->data_ptr<float>() : nullptr;
   const float* pq = query_term ? query_term->data_ptr<float>() : nullptr;
@@ -119,18 +140,8 @@ void add_layer_norm_gelu_(at::Tensor& x, const std::optional<at::Tensor>& key_te
   at::parallel_for(0, Bt * R * N, 64, [&](int64_t begin, int64_t end) {
     for (int64_t row = begin; row < end; ++row) {
       const int64_t n = row % N, r = (row / N) % R, b = row / (N * R);
-      float* v = px + row * D;
-      if (pk) {
-        const float* kv = pk + (b * N + n) * D;
-        for (int64_t c = 0; c < D; ++c) v[c] += kv[c];
-      }
-      if (pq) {
-        const float* qv = pq + (b * R + r) * D;
-        for (int64_t c = 0; c < D; ++c) v[c] += qv[c];
-      }
-      float mean, rstd;
-      row_moments(v, D, e, mean, rstd);
-      for (int64_t c = 0; c < D; ++c) v[c] = gelu((v[c] - mean) * rstd * pw[c] + pb[c]);
+      add_layer_norm_gelu_row(px + row * D, pk ? pk + (b * N + n) * D : nullptr, pq ? pq + (b * R + r) * D : nullptr,
+                              pw, pb, D, e);
     }
   });
 }
@@ -171,60 +182,105 @@ at::Tensor bias_layer_norm_gelu_residual_layer_norm(const at::Tensor& x, const a
   return out;
 }
 
-// Attention of each query row over its own pair memories, with the key projection already folded into
+// Dot products of one memory vector with 8 head queries at once: 8 independent accumulator chains of
+// 16-lane vectors (GCC/Clang vector extensions; unaligned loads), where one dot product at a time is
+// bound by the latency of its single chain of multiply-adds.
+constexpr int64_t kLanes = 16, kHeadBlock = 8;
+typedef float lanes_t __attribute__((vector_size(kLanes * sizeof(float)), aligned(alignof(float))));
+
+inline void head_block_dots(const float* q, const float* m, int64_t D, float* out) {
+  lanes_t acc[kHeadBlock] = {};
+  for (int64_t c = 0; c < D; c += kLanes) {
+    const lanes_t mc = *reinterpret_cast<const lanes_t*>(m + c);
+    for (int64_t h = 0; h < kHeadBlock; ++h) acc[h] += *reinterpret_cast<const lanes_t*>(q + h * D + c) * mc;
+  }
+  for (int64_t h = 0; h < kHeadBlock; ++h) {
+    float sum = 0.0f;
+    for (int64_t l = 0; l < kLanes; ++l) sum += acc[h][l];
+    out[h] = sum;
+  }
+}
+
+// Attention of one query row over its own pair memories, with the key projection already folded into
 // the per-head queries: scores_jh = q_h . m_j, weights = softmax over the valid keys j, and the weighted
-// memory sums context_h = sum_j w_jh m_j (the value projection is applied to them afterwards).
-// memory [Bt, R, N, D]; q_mem [Bt, R, H, D]; key_valid [Bt, N] bool -> (context [Bt, R, H, D],
-// weight_sum [Bt, R, H, 1]); a row with no valid key gets zero weights.
-std::tuple<at::Tensor, at::Tensor> memory_attention(const at::Tensor& memory, const at::Tensor& q_mem,
-                                                    const at::Tensor& key_valid) {
-  check_float_cpu_contiguous(memory, "memory");
+// memory sums context_h = sum_j w_jh m_j (the value projection is applied to them afterwards). mem
+// [N, D]; q [H, D]; valid [N] -> ctx [H, D], sums [H] (the weights' totals; 0 without a valid key).
+// Masked keys are never read. The scratch buffers hold N * H + 2 H floats.
+inline void attend_row(const float* mem, const float* q, const bool* valid, int64_t N, int64_t D, int64_t H,
+                       float* weights, float* best, float* total, float* ctx, float* sums) {
+  std::fill(best, best + H, -INFINITY);
+  for (int64_t j = 0; j < N; ++j) {
+    if (!valid[j]) continue;
+    const float* mj = mem + j * D;
+    float* scores = weights + j * H;
+    if (H == kHeadBlock && D % kLanes == 0) {
+      head_block_dots(q, mj, D, scores);
+    } else {
+      for (int64_t h = 0; h < H; ++h) {
+        float dot = 0.0f;
+        for (int64_t c = 0; c < D; ++c) dot += q[h * D + c] * mj[c];
+        scores[h] = dot;
+      }
+    }
+    for (int64_t h = 0; h < H; ++h) best[h] = std::max(best[h], scores[h]);
+  }
+  std::fill(total, total + H, 0.0f);
+  for (int64_t j = 0; j < N; ++j)
+    for (int64_t h = 0; h < H; ++h) {
+      const float w = valid[j] ? exp_poly(weights[j * H + h] - best[h]) : 0.0f;
+      weights[j * H + h] = w;
+      total[h] += w;
+    }
+  for (int64_t h = 0; h < H; ++h) total[h] = total[h] > 0.0f ? 1.0f / total[h] : 0.0f;
+  std::fill(ctx, ctx + H * D, 0.0f);
+  std::fill(sums, sums + H, 0.0f);
+  for (int64_t j = 0; j < N; ++j) {  // key-major: each memory row is read once for all heads
+    if (!valid[j]) continue;
+    const float* mj = mem + j * D;
+    for (int64_t h = 0; h < H; ++h) {
+      const float wj = weights[j * H + h] * total[h];
+      sums[h] += wj;
+      float* ch = ctx + h * D;
+      for (int64_t c = 0; c < D; ++c) ch[c] += wj * mj[c];
+    }
+  }
+}
+
+// The relative layer's pair memories and the attention over them, row by row so that each query
+// row's memories are still in cache when its attention reads them: in place
+// x <- GELU(LayerNorm(x + key_term + query_term)) (kept: the edge update needs it), and
+// (context [Bt, R, H, D], weight_sum [Bt, R, H, 1]) of the attention of q_mem [Bt, R, H, D] over
+// them. x [Bt, R, N, D]; key_term [Bt, N, D]; query_term [Bt, R, D]; key_valid [Bt, N] bool.
+std::tuple<at::Tensor, at::Tensor> pair_memory_attention_(at::Tensor& x, const at::Tensor& key_term,
+                                                          const at::Tensor& query_term, const at::Tensor& weight,
+                                                          const at::Tensor& bias, double eps, const at::Tensor& q_mem,
+                                                          const at::Tensor& key_valid) {
+  check_memory_inputs(x, key_term, query_term, weight, bias);
   check_float_cpu_contiguous(q_mem, "q_mem");
-  TORCH_CHECK(memory.dim() == 4 && q_mem.dim() == 4, "memory must be [B, rows, keys, D], q_mem [B, rows, heads, D]");
-  const int64_t Bt = memory.size(0), R = memory.size(1), N = memory.size(2), D = memory.size(3), H = q_mem.size(2);
-  TORCH_CHECK(q_mem.size(0) == Bt && q_mem.size(1) == R && q_mem.size(3) == D, "q_mem must be [B, rows, heads, D]");
+  const int64_t Bt = x.size(0), R = x.size(1), N = x.size(2), D = x.size(3);
+  TORCH_CHECK(q_mem.dim() == 4 && q_mem.size(0) == Bt && q_mem.size(1) == R && q_mem.size(3) == D,
+              "q_mem must be [B, rows, heads, D]");
+  const int64_t H = q_mem.size(2);
   TORCH_CHECK(key_valid.device().is_cpu() && key_valid.scalar_type() == at::kBool && key_valid.is_contiguous() &&
                   key_valid.dim() == 2 && key_valid.size(0) == Bt && key_valid.size(1) == N,
               "key_valid must be a contiguous bool [B, keys] CPU tensor");
-  at::Tensor context = at::empty({Bt, R, H, D}, memory.options());
-  at::Tensor weight_sum = at::empty({Bt, R, H, 1}, memory.options());
-  const float *pm = memory.data_ptr<float>(), *pq = q_mem.data_ptr<float>();
+  at::Tensor context = at::empty({Bt, R, H, D}, x.options());
+  at::Tensor weight_sum = at::empty({Bt, R, H, 1}, x.options());
+  float* px = x.data_ptr<float>();
+  const float *pk = key_term.data_ptr<float>(), *pq = query_term.data_ptr<float>();
+  const float *pw = weight.data_ptr<float>(), *pb = bias.data_ptr<float>(), *pqm = q_mem.data_ptr<float>();
   const bool* pv = key_valid.data_ptr<bool>();
   float *pc = context.data_ptr<float>(), *ps = weight_sum.data_ptr<float>();
+  const float e = static_cast<float>(eps);
   at::parallel_for(0, Bt * R, 4, [&](int64_t begin, int64_t end) {
-    std::vector<float> weights(N);
+    std::vector<float> scratch(N * H + 2 * H);
     for (int64_t row = begin; row < end; ++row) {
-      const float* mem = pm + row * N * D;
-      const bool* valid = pv + (row / R) * N;
-      for (int64_t h = 0; h < H; ++h) {
-        const float* qh = pq + (row * H + h) * D;
-        float best = -INFINITY;
-        for (int64_t j = 0; j < N; ++j) {
-          if (!valid[j]) continue;
-          const float* mj = mem + j * D;
-          float dot = 0.0f;
-          for (int64_t c = 0; c < D; ++c) dot += qh[c] * mj[c];
-          weights[j] = dot;
-          best = std::max(best, dot);
-        }
-        float total = 0.0f;
-        for (int64_t j = 0; j < N; ++j) {
-          weights[j] = valid[j] ? exp_poly(weights[j] - best) : 0.0f;
-          total += weights[j];
-        }
-        const float scale = total > 0.0f ? 1.0f / total : 0.0f;
-        float sum = 0.0f;
-        float* ch = pc + (row * H + h) * D;
-        for (int64_t c = 0; c < D; ++c) ch[c] = 0.0f;
-        for (int64_t j = 0; j < N; ++j) {
-          const float wj = weights[j] * scale;
-          sum += wj;
-          if (wj == 0.0f) continue;
-          const float* mj = mem + j * D;
-          for (int64_t c = 0; c < D; ++c) ch[c] += wj * mj[c];
-        }
-        ps[row * H + h] = sum;
-      }
+      const int64_t b = row / R;
+      float* mem = px + row * N * D;
+      for (int64_t n = 0; n < N; ++n)
+        add_layer_norm_gelu_row(mem + n * D, pk + (b * N + n) * D, pq + row * D, pw, pb, D, e);
+      attend_row(mem, pqm + row * H * D, pv + b * N, N, D, H, scratch.data(), scratch.data() + N * H,
+                 scratch.data() + N * H + H, pc + row * H * D, ps + row * H);
     }
   });
   return {context, weight_sum};
@@ -360,5 +416,7 @@ TORCH_LIBRARY(polaris_cpu, m) {
   m.def("mamba_scan_gate(Tensor u, Tensor dt, Tensor A, Tensor x_dbl, int bc_offset, Tensor D, Tensor xz, Tensor valid) "
         "-> Tensor",
         &mamba_scan_gate);
-  m.def("memory_attention(Tensor memory, Tensor q_mem, Tensor key_valid) -> (Tensor, Tensor)", &memory_attention);
+  m.def("pair_memory_attention_(Tensor(a!) x, Tensor key_term, Tensor query_term, Tensor weight, Tensor bias, "
+        "float eps, Tensor q_mem, Tensor key_valid) -> (Tensor, Tensor)",
+        &pair_memory_attention_);
 }

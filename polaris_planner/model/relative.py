@@ -138,11 +138,13 @@ class RelativeAttentionLayer(nn.Module):
         self, kernels: Any, edge: Tensor, w_edge: Tensor, key_term: Tensor, query_term: Tensor, q_mem: Tensor,
         key_valid: Tensor,
     ) -> Tuple[Tensor, Tensor, Optional[Tensor]]:
-        """`_pair_block` for inference: each LayerNorm/GELU chain and the attention in one kernel pass."""
+        """`_pair_block` for inference: the memories with their attention, and the edge update, each in
+        one kernel pass after its product."""
         memory = inference_linear(edge, w_edge)
         norm = self.proj_memory[1]
-        kernels.add_layer_norm_gelu_(
-            memory, key_term[:, 0].contiguous(), query_term[:, :, 0].contiguous(), norm.weight, norm.bias, norm.eps
+        context, weight_sum = kernels.pair_memory_attention_(
+            memory, key_term[:, 0].contiguous(), query_term[:, :, 0].contiguous(), norm.weight, norm.bias, norm.eps,
+            q_mem.contiguous(), key_valid,
         )
         new_edge = None
         if self.update_edge:
@@ -151,7 +153,6 @@ class RelativeAttentionLayer(nn.Module):
                 inference_linear(memory, linear.weight), linear.bias, edge, norm.weight, norm.bias, norm.eps,
                 self.norm_edge.weight, self.norm_edge.bias, self.norm_edge.eps,
             )
-        context, weight_sum = kernels.memory_attention(memory, q_mem.contiguous(), key_valid)
         return context, weight_sum, new_edge
 
     def _attend(self, q_mem: Tensor, memory: Tensor, mask: Optional[Tensor]) -> Tuple[Tensor, Tensor]:

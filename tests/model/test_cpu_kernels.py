@@ -105,19 +105,27 @@ def test_bad_input_is_refused_and_left_unchanged() -> None:
 
 
 @needs_kernels
-def test_memory_attention_matches_softmax_attention() -> None:
-    g = torch.Generator().manual_seed(2)
-    memory, q_mem = torch.randn(2, 3, 7, 16, generator=g), torch.randn(2, 3, 4, 16, generator=g)
+def test_pair_memory_attention_matches_layer_norm_gelu_then_softmax_attention() -> None:
+    x, key_term, query_term, weight, bias = _pair_inputs(batch=2, rows=3, keys=7, dim=16, seed=2)
+    q_mem = torch.randn(2, 3, 8, 16, generator=torch.Generator().manual_seed(5)) * 0.3
     valid = torch.ones(2, 7, dtype=torch.bool)
     valid[1, 2:5] = False
+    memory = F.gelu(F.layer_norm(x + key_term[:, None] + query_term[:, :, None], (16,), weight, bias, 1e-5))
     scores = torch.einsum("brnd,brhd->brnh", memory, q_mem).masked_fill(~valid[:, None, :, None], float("-inf"))
     weights = torch.softmax(scores, dim=2)
-    context, weight_sum = OPS.memory_attention(memory, q_mem, valid)
-    torch.testing.assert_close(context, torch.einsum("brnh,brnd->brhd", weights, memory), rtol=1e-5, atol=1e-6)
-    torch.testing.assert_close(weight_sum, torch.ones(2, 3, 4, 1), rtol=0, atol=1e-6)
-    # Masked keys are never read: changing them changes nothing.
-    memory[1, :, 2:5] = 1e4
-    assert torch.equal(OPS.memory_attention(memory, q_mem, valid)[0][1], context[1])
+    got = x.clone()
+    context, weight_sum = OPS.pair_memory_attention_(got, key_term, query_term, weight, bias, 1e-5, q_mem, valid)
+    torch.testing.assert_close(got, memory, rtol=1e-5, atol=2e-6)
+    torch.testing.assert_close(context, torch.einsum("brnh,brnd->brhd", weights, memory), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(weight_sum, torch.ones(2, 3, 8, 1), rtol=0, atol=1e-6)
+    # Masked keys do not reach the attention: changing their inputs changes no context.
+    changed = x.clone()
+    changed[1, :, 2:5] = 1e4
+    again = OPS.pair_memory_attention_(changed, key_term, query_term, weight, bias, 1e-5, q_mem, valid)[0]
+    torch.testing.assert_close(again, context, rtol=0, atol=1e-6)
+    # Other head counts take the general dot-product loop.
+    context4, _ = OPS.pair_memory_attention_(x.clone(), key_term, query_term, weight, bias, 1e-5, q_mem[:, :, :4].contiguous(), valid)
+    torch.testing.assert_close(context4, context[:, :, :4], rtol=1e-5, atol=1e-5)
 
 
 @needs_kernels
