@@ -74,6 +74,12 @@ inline float exp_poly(float x) {
 
 inline float silu(float x) { return x / (1.0f + exp_poly(-x)); }
 
+void check_bool_mask(const at::Tensor& t, int64_t rows, int64_t cols, const char* message) {
+  TORCH_CHECK(t.device().is_cpu() && t.scalar_type() == at::kBool && t.is_contiguous() && t.dim() == 2 &&
+                  t.size(0) == rows && t.size(1) == cols,
+              message);
+}
+
 inline float gelu(float x) { return 0.5f * x * (1.0f + erf_rational(x * static_cast<float>(M_SQRT1_2))); }
 
 // Mean and inverse standard deviation of one row (biased variance, two passes over values in cache).
@@ -261,9 +267,7 @@ std::tuple<at::Tensor, at::Tensor> pair_memory_attention_(at::Tensor& x, const a
   TORCH_CHECK(q_mem.dim() == 4 && q_mem.size(0) == Bt && q_mem.size(1) == R && q_mem.size(3) == D,
               "q_mem must be [B, rows, heads, D]");
   const int64_t H = q_mem.size(2);
-  TORCH_CHECK(key_valid.device().is_cpu() && key_valid.scalar_type() == at::kBool && key_valid.is_contiguous() &&
-                  key_valid.dim() == 2 && key_valid.size(0) == Bt && key_valid.size(1) == N,
-              "key_valid must be a contiguous bool [B, keys] CPU tensor");
+  check_bool_mask(key_valid, Bt, N, "key_valid must be a contiguous bool [B, keys] CPU tensor");
   at::Tensor context = at::empty({Bt, R, H, D}, x.options());
   at::Tensor weight_sum = at::empty({Bt, R, H, 1}, x.options());
   float* px = x.data_ptr<float>();
@@ -298,9 +302,7 @@ at::Tensor mamba_conv_silu(const at::Tensor& xz, const at::Tensor& weight, const
               "weight must be [K, d, W] with K = 1 or 2");
   const int64_t K = weight.size(0), W = weight.size(2);
   TORCH_CHECK(bias.dim() == 2 && bias.size(0) == K && bias.size(1) == d, "bias must be [K, d]");
-  TORCH_CHECK(valid.device().is_cpu() && valid.scalar_type() == at::kBool && valid.is_contiguous() &&
-                  valid.dim() == 2 && valid.size(0) == B && valid.size(1) == L,
-              "valid must be a contiguous bool [B, L] CPU tensor");
+  check_bool_mask(valid, B, L, "valid must be a contiguous bool [B, L] CPU tensor");
   at::Tensor u = at::empty({K, L, B, d}, xz.options());
   const float *px = xz.data_ptr<float>(), *pw = weight.data_ptr<float>(), *pb = bias.data_ptr<float>();
   const bool* pv = valid.data_ptr<bool>();
@@ -343,9 +345,7 @@ at::Tensor mamba_scan_gate(const at::Tensor& u, const at::Tensor& dt, const at::
               "x_dbl must be [K, L * B, R + 2N]");
   TORCH_CHECK(D.dim() == 2 && D.size(0) == K && D.size(1) == d, "D must be [K, d]");
   TORCH_CHECK(xz.dim() == 3 && xz.size(0) == L && xz.size(1) == B && xz.size(2) == 2 * d, "xz must be [L, B, 2d]");
-  TORCH_CHECK(valid.device().is_cpu() && valid.scalar_type() == at::kBool && valid.is_contiguous() &&
-                  valid.dim() == 2 && valid.size(0) == B && valid.size(1) == L,
-              "valid must be a contiguous bool [B, L] CPU tensor");
+  check_bool_mask(valid, B, L, "valid must be a contiguous bool [B, L] CPU tensor");
   at::Tensor y = at::zeros({L, B, d}, u.options());
   const float *pu = u.data_ptr<float>(), *pdt = dt.data_ptr<float>(), *pA = A.data_ptr<float>();
   const float *pxd = x_dbl.data_ptr<float>(), *pD = D.data_ptr<float>(), *pxz = xz.data_ptr<float>();

@@ -16,7 +16,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any, Dict, List, Mapping, Optional, Tuple, Union
+from typing import Any, Dict, IO, List, Mapping, Optional, Tuple, Union
 
 import numpy as np
 

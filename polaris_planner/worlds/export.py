@@ -14,18 +14,18 @@ from typing import List
 
 import numpy as np
 
-from polaris_planner.scene.kinematics import rotate
 from polaris_planner.scene.schema import (
     DT,
     EgoTrack,
     Scenario,
     ScenarioMetadata,
-    Tracks,
     TrackType,
+    Tracks,
     TrafficLights,
 )
 from polaris_planner.worlds.agents import Cast
 from polaris_planner.worlds.config import PerceptionConfig, WorldConfig
+from polaris_planner.scene.kinematics import rotate
 from polaris_planner.worlds.geometry import wrap_angle
 from polaris_planner.worlds.simulation import SimulationLog
 from polaris_planner.worlds.topologies import Topology

@@ -8,8 +8,8 @@ is discarded and the next sub-seed tried, so nothing that fails a check is ever 
 from __future__ import annotations
 
 import hashlib
-import logging
 import math
+import logging
 from multiprocessing import get_context
 from typing import Iterator, List, Optional, Sequence, Tuple
 

@@ -16,7 +16,7 @@ import numpy as np
 from shapely.geometry import LineString, MultiPoint, Polygon
 
 from polaris_planner.worlds.geometry import arc_length, left_normal, quintic_bezier, unit, wrap_angle
-from polaris_planner.worlds.mapbuild import MapBuilder, MapBuildError, open_exterior_ring
+from polaris_planner.worlds.mapbuild import MapBuildError, MapBuilder, open_exterior_ring
 from polaris_planner.worlds.roads import FINE_SPACING, Road, add_road, straight_line
 
 TURN_HANDLE = 0.3  # Bezier handle per metre of tangent-to-corner distance: lowest peak curvature rate

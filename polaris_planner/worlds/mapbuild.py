@@ -18,6 +18,7 @@ from shapely.geometry import Polygon
 from polaris_planner.scene.schema import Lane, MapData, PolygonArea, RoadBlock
 from polaris_planner.worlds.geometry import offset_polyline, polygon_ring, resample
 
+
 SLIVER = 0.02  # m: gaps this narrow between map polygons count as closed
 OUTLINE_SPACING = 1.0  # m between the points of area outlines (the lanes' fine geometry is 4x denser)
 REPEATED_VERTEX_TOLERANCE = 1e-6  # m: outline vertices closer than this are one vertex

@@ -10,13 +10,14 @@ continuous: a kinematic bicycle can track it with bounded steering rate.
 from __future__ import annotations
 
 import math
+
 from dataclasses import dataclass, field
 from typing import List, Optional, Sequence
 
 import numpy as np
 
 from polaris_planner.worlds.geometry import arc_length, integrate_curvature, offset_polyline, unit
-from polaris_planner.worlds.mapbuild import MapBuilder, MapBuildError
+from polaris_planner.worlds.mapbuild import MapBuildError, MapBuilder
 
 FINE_SPACING = 0.25  # m, spacing of the geometry the simulation's paths are cut from
 BLOCK_COUNT_TOLERANCE = 1e-6  # share of a roadblock a road may exceed `block_length` by without an extra block

@@ -36,6 +36,7 @@ from polaris_planner.worlds.roads import (
     straight_line,
 )
 
+
 BAY_DEPTH = 3.0  # m of a kerbside pick-up/drop-off bay
 
 

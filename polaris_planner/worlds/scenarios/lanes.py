@@ -9,7 +9,6 @@ import numpy as np
 
 from polaris_planner.worlds.config import WorldConfig
 from polaris_planner.worlds.lanegraph import LaneGraph
-from polaris_planner.worlds.roads import Bend
 from polaris_planner.worlds.scenarios.base import (
     SPEED_LIMITS,
     PlanError,
@@ -22,8 +21,10 @@ from polaris_planner.worlds.scenarios.base import (
     route_through,
     sidewalk_walkers,
 )
+from polaris_planner.worlds.roads import Bend
 from polaris_planner.worlds.topologies import MergeParams, RoadParams, Topology, merge_world, road_world
 from polaris_planner.worlds.traffic import BUS, CAR, TRUCK, Placer, VehicleKind, with_speed_factor
+
 
 NEAR_FILL_RADIUS = 90.0  # m around the ego filled with dense traffic
 

@@ -22,6 +22,10 @@ from polaris_planner.worlds.scenarios.base import (
 from polaris_planner.worlds.topologies import RoadParams, road_world
 from polaris_planner.worlds.traffic import CAR, VAN, Placer
 
+
+
+
+
 CROSSING_SPEED = (0.85, 1.15)  # m/s of the pedestrians the ego waits for
 EGO_FRONT = VehicleParameters().front_length
 

@@ -22,12 +22,13 @@ from shutil import rmtree
 from typing import Optional
 
 import hydra
-import nuplan.planning.script.run_training as devkit_run_training
 import pytorch_lightning as pl
+from omegaconf import DictConfig, OmegaConf
+
+import nuplan.planning.script.run_training as devkit_run_training
 from nuplan.planning.script.builders.folder_builder import build_training_experiment_folder
 from nuplan.planning.script.builders.logging_builder import build_logger
 from nuplan.planning.script.builders.worker_pool_builder import build_worker
-from omegaconf import DictConfig, OmegaConf
 
 from polaris_planner.nuplan.planning.training.caching import CacheSummary, run_caching
 from polaris_planner.nuplan.planning.training.trainer import build_training_engine, fit

@@ -15,12 +15,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
+from omegaconf import DictConfig
+
 from nuplan.planning.script.builders.scenario_building_builder import build_scenario_builder
 from nuplan.planning.training.experiments.cache_metadata_entry import save_cache_metadata
 from nuplan.planning.training.experiments.caching import build_scenarios_from_config, cache_data, cache_scenarios
 from nuplan.planning.utils.multithreading.worker_pool import WorkerPool
 from nuplan.planning.utils.multithreading.worker_utils import worker_map
-from omegaconf import DictConfig
 
 logger = logging.getLogger(__name__)
 

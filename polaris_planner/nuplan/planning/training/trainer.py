@@ -25,13 +25,14 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import pytorch_lightning as pl
 from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
 from nuplan.planning.script.builders.data_augmentation_builder import build_agent_augmentor
 from nuplan.planning.script.builders.model_builder import build_torch_module_wrapper
 from nuplan.planning.script.builders.scenario_builder import build_scenarios
 from nuplan.planning.script.builders.splitter_builder import build_splitter
 from nuplan.planning.training.preprocessing.feature_preprocessor import FeaturePreprocessor
 from nuplan.planning.utils.multithreading.worker_pool import WorkerPool
-from omegaconf import DictConfig, OmegaConf
 
 from polaris_planner.checkpoints import DEFAULT_TRAINING_DATA_NOTE, export_checkpoint
 from polaris_planner.nuplan.planning.training.data_loader.datamodule import PolarisDataModule

@@ -21,8 +21,8 @@ from typing import List
 
 import numpy as np
 from nuplan.common.actor_state.ego_state import EgoState
-from nuplan.common.actor_state.state_representation import StateSE2, StateVector2D, TimePoint
 from scipy.signal import savgol_filter
+from nuplan.common.actor_state.state_representation import StateSE2, StateVector2D, TimePoint
 
 from polaris_planner.evaluation.paths import PathHeadingConfig, path_headings
 from polaris_planner.geometry.polar import pose_to_global

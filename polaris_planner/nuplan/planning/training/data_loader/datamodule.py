@@ -13,8 +13,9 @@ import logging
 from typing import Any, Optional, Set
 
 import torch
-from nuplan.planning.training.data_loader.datamodule import DataModule
 from torch.utils.data import Dataset
+
+from nuplan.planning.training.data_loader.datamodule import DataModule
 
 logger = logging.getLogger(__name__)
 
