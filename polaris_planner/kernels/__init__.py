@@ -1,16 +1,18 @@
 """Fused CPU kernels for inference, compiled on first use; the PyTorch code stays the reference.
 
-At the nuPlan size on 2 cores, a forward pass spends much of its time in row-wise LayerNorm / GELU
-chains over the relative layers' pair tensors and in Mamba's scan, which PyTorch runs as five
-small ops per time step. `cpu_kernels.cpp` does each chain in one pass (and the scan with its state
-kept in cache). They are used only where no gradient is recorded (`torch.no_grad` /
-`torch.inference_mode`, as in the planner and evaluation), on float32 CPU tensors; training and
-everything else take the PyTorch path, which the tests compare them against.
+At the nuPlan size on 2 cores, a forward pass with PyTorch ops spends much of its time in row-wise
+LayerNorm / GELU chains and attention over the relative layers' pair tensors, and in Mamba, whose
+scan PyTorch runs as five small ops per time step. `cpu_kernels.cpp` does each chain in one pass (the
+scan with its state kept in cache, together with Mamba's convolution, gates and masks), and
+`inference_linear` sends the large products through oneDNN. They are used only where no gradient is
+recorded (`torch.no_grad` / `torch.inference_mode`, as in the planner and evaluation), on float32 CPU
+tensors; training and everything else take the PyTorch path, which the tests compare them against.
+Measured: 0.63-0.67 of the PyTorch path's time for a nuPlan-sized forward (docs/network.md).
 
 The source is compiled by `torch.utils.cpp_extension` (a C++ compiler with OpenMP and `ninja`
 are needed: the `ninja` package is a dependency) for this machine's instruction set, once per
 machine, into PyTorch's extension cache (`TORCH_EXTENSIONS_DIR`, by default
-`~/.cache/torch_extensions`): about half a minute the first time, then a fraction of a second per
+`~/.cache/torch_extensions`): about 25 s the first time, then a fraction of a second per
 process. Where it cannot be built, a warning says why and the PyTorch path runs: results are the same
 to float rounding, only slower. `POLARIS_CPU_KERNELS=0` in the environment turns the kernels off.
 """
@@ -81,7 +83,7 @@ def cpu_kernels() -> Optional[Any]:
 
         if ninja_dir and ninja_dir not in path_before.split(os.pathsep):
             os.environ["PATH"] = os.pathsep.join([ninja_dir, path_before])
-        logger.info("loading fused CPU kernels %s (compiled on first use on this machine, ~30 s)", name)
+        logger.info("loading fused CPU kernels %s (compiled on first use on this machine, ~25 s)", name)
         cpp_extension.load(
             name=name,
             sources=[str(SOURCE)],
@@ -113,7 +115,8 @@ def _onednn_linear() -> Optional[Any]:
         return None
     try:
         op = torch.ops.mkldnn._linear_pointwise
-        probe, weight, bias = torch.randn(3, 5, 4), torch.randn(6, 4), torch.randn(6)
+        generator = torch.Generator().manual_seed(0)  # the global random stream stays untouched
+        probe, weight, bias = (torch.randn(shape, generator=generator) for shape in ((3, 5, 4), (6, 4), (6,)))
         with torch.no_grad():
             plain = op(probe, weight, bias, "none", [], "")
             with_gelu = op(probe, weight, bias, "gelu", [], "none")
@@ -142,6 +145,7 @@ def inference_linear(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch
     if op is None:
         out = torch.nn.functional.linear(x, weight, bias)
         return torch.nn.functional.gelu(out) if gelu else out
+    x, weight = x.contiguous(), weight.contiguous()
     if gelu:
         return op(x, weight, bias, "gelu", [], "none")
     return op(x, weight, bias, "none", [], "")

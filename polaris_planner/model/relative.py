@@ -36,6 +36,7 @@ from torch import Tensor
 from polaris_planner.kernels import fused_inference, inference_linear
 from polaris_planner.model.blocks import mlp
 
+
 # Pairs per row block: 8192 pairs x 128 channels x 4 bytes = 4 MB per block tensor. Measured (scene
 # encoder, N = 113, quiet machine, ms per sample): 2048 / 8192 / 32768 pairs / unblocked gave 56 / 55 /
 # 62 / 63 at batch 1 on 1 thread, 33 / 31 / 37 / 58 at batch 8 on 2 threads; unblocked, the
@@ -110,7 +111,8 @@ class RelativeAttentionLayer(nn.Module):
                 )
             contexts.append(context)
             weight_sums.append(weight_sum)
-            new_edges.append(new_edge)
+            if new_edge is not None:
+                new_edges.append(new_edge)
         # Value projection after the weighted sum (exact: it is linear); its bias scales with the
         # total weight, which is 1 except under attention dropout.
         values = torch.einsum("bqhd,hcd->bqhc", torch.cat(contexts, dim=1), w_v.view(h, dh, d))
@@ -118,7 +120,7 @@ class RelativeAttentionLayer(nn.Module):
         attended = self.multihead_attn.out_proj(values.reshape(b, q_len, d))
         x = self.norm2(query + self.dropout(attended))
         x = self.norm3(x + self.dropout(self.linear2(self.dropout(F.gelu(self.linear1(x))))))
-        return x, (new_edges if self.update_edge else edges)  # type: ignore[return-value]
+        return x, (new_edges if self.update_edge else edges)
 
     def _pair_block(
         self, edge: Tensor, w_edge: Tensor, key_term: Tensor, query_term: Tensor, q_mem: Tensor, mask: Optional[Tensor]

@@ -226,3 +226,11 @@ def test_pointnet_inference_matches_training_path() -> None:
         fused = net(points, valid)
     torch.testing.assert_close(fused, reference.detach(), rtol=1e-5, atol=1e-5)
     assert torch.all(fused[0] == 0)
+
+
+def test_probing_onednn_leaves_the_global_random_stream_alone() -> None:
+    torch.manual_seed(7)
+    expected = torch.rand(3)
+    torch.manual_seed(7)
+    kernels._onednn_linear.__wrapped__()
+    torch.testing.assert_close(torch.rand(3), expected, rtol=0, atol=0)
