@@ -36,7 +36,6 @@ from torch import Tensor
 from polaris_planner.kernels import fused_inference, inference_linear
 from polaris_planner.model.blocks import mlp
 
-
 # Pairs per row block: 8192 pairs x 128 channels x 4 bytes = 4 MB per block tensor. Measured (scene
 # encoder, N = 113, quiet machine, ms per sample): 2048 / 8192 / 32768 pairs / unblocked gave 56 / 55 /
 # 62 / 63 at batch 1 on 1 thread, 33 / 31 / 37 / 58 at batch 8 on 2 threads; unblocked, the
