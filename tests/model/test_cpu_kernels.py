@@ -234,3 +234,10 @@ def test_probing_onednn_leaves_the_global_random_stream_alone() -> None:
     torch.manual_seed(7)
     kernels._onednn_linear.__wrapped__()
     torch.testing.assert_close(torch.rand(3), expected, rtol=0, atol=0)
+
+
+@needs_kernels
+def test_loading_the_kernels_keeps_denormals() -> None:
+    """-ffast-math at link time would set flush-to-zero for the whole process; it is a compile flag only."""
+    tiny = torch.tensor([1e-39], dtype=torch.float32)  # below float32's smallest normal (1.2e-38)
+    assert (tiny * 1.0).item() != 0.0
