@@ -23,8 +23,6 @@
 
 namespace {
 
-constexpr int64_t kMaxChannels = 2048;
-
 void check_float_cpu_contiguous(const at::Tensor& t, const char* name) {
   TORCH_CHECK(t.device().is_cpu(), name, " must be a CPU tensor");
   TORCH_CHECK(t.scalar_type() == at::kFloat, name, " must be float32, got ", t.scalar_type());
@@ -103,7 +101,6 @@ void check_memory_inputs(const at::Tensor& x, const std::optional<at::Tensor>& k
   for (auto [t, name] : {std::pair{x, "x"}, {weight, "weight"}, {bias, "bias"}}) check_float_cpu_contiguous(t, name);
   TORCH_CHECK(x.dim() == 4, "x must be [B, rows, keys, D]");
   const int64_t Bt = x.size(0), R = x.size(1), N = x.size(2), D = x.size(3);
-  TORCH_CHECK(D <= kMaxChannels, "at most ", kMaxChannels, " channels");
   if (key_term) {
     check_float_cpu_contiguous(*key_term, "key_term");
     TORCH_CHECK(key_term->dim() == 3 && key_term->size(0) == Bt && key_term->size(1) == N && key_term->size(2) == D,
@@ -164,7 +161,6 @@ at::Tensor bias_layer_norm_gelu_residual_layer_norm(const at::Tensor& x, const a
     check_float_cpu_contiguous(t, name);
   TORCH_CHECK(x.sizes() == residual.sizes() && x.dim() >= 1, "x and residual must have the same shape");
   const int64_t D = x.size(-1), rows = x.numel() / std::max<int64_t>(D, 1);
-  TORCH_CHECK(D <= kMaxChannels, "at most ", kMaxChannels, " channels");
   for (const at::Tensor& p : {bias, weight1, bias1, weight2, bias2})
     TORCH_CHECK(p.numel() == D, "bias and norm parameters must have D elements");
   at::Tensor out = at::empty_like(x);

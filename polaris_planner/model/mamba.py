@@ -17,8 +17,9 @@ Inputs at invalid steps never reach valid outputs, but must be finite for parame
 
 Backends: on CUDA with `mamba_ssm` importable, the fused `selective_scan_fn` (and `causal_conv1d_fn`
 when importable) run the scan and convolution, fed the already-masked delta with
-`delta_softplus=False` so masking is identical; on CPU without a gradient to record, the compiled scan
-of `polaris_planner.kernels` when it is available; everywhere else a vectorised pure-PyTorch scan runs.
+`delta_softplus=False` so masking is identical; on CPU without a gradient to record, `Mamba` runs its
+convolution, scan and gates in the compiled kernels of `polaris_planner.kernels` when they are
+available (`_forward_fused`); everywhere else a vectorised pure-PyTorch scan runs.
 """
 
 from __future__ import annotations
