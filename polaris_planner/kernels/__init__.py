@@ -130,23 +130,32 @@ def _onednn_linear() -> Optional[Any]:
     return op
 
 
-# Rows from which oneDNN's product pays: below, its ~30-40 us call overhead exceeds what it saves
-# (measured on this project's 2-core machines: 6-693 rows slower than F.linear, 1600-8136 rows faster).
-ONEDNN_MIN_ROWS = 1024
+# Multiply-adds (rows x in x out) from which oneDNN's product pays: below, its ~20-30 us larger call
+# overhead exceeds what its faster kernels save. Measured on this project's 2-core AMD machines (ms
+# ratio oneDNN / F.linear): 6 x 128 -> 256 2.0, 113 x 128 -> 256 1.14, 128 x 128 -> 512 0.99,
+# 693 x 256 -> 128 0.68, 693 x 128 -> 512 0.67, 1600 x 128 -> 512 0.68.
+ONEDNN_MIN_MACS = 8 * 2**20
+
+
+def gelu(x: torch.Tensor) -> torch.Tensor:
+    """Exact GELU; at CPU inference the compiled kernel's, which skips the ~10-20 us that PyTorch's
+    oneDNN GELU spends setting up each call (most of the network's GELUs act on a few hundred values)."""
+    kernels = fused_inference(x)
+    return torch.nn.functional.gelu(x) if kernels is None else kernels.gelu(x.contiguous())
 
 
 def inference_linear(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor] = None,
-                     gelu: bool = False) -> torch.Tensor:
-    """F.linear (then exact GELU when `gelu`) for inference on CPU. Large products go through oneDNN
-    where available: at the pair-tensor sizes they ran 8-11 % faster than MKL's on this project's
-    2-core machines, the bias is added inside the product instead of copied into the output first, and
-    the GELU is applied while the output is still in cache. Call it only where `fused_inference` allowed."""
-    op = _onednn_linear() if x.numel() >= ONEDNN_MIN_ROWS * x.shape[-1] else None
+                     apply_gelu: bool = False) -> torch.Tensor:
+    """F.linear (then exact GELU when `apply_gelu`) for inference on CPU. Large products go through
+    oneDNN where available: it ran them 30 % faster than MKL's on this project's 2-core machines, the
+    bias is added inside the product instead of copied into the output first, and the GELU is applied
+    while the output is still in cache. Call it only where `fused_inference` allowed."""
+    op = _onednn_linear() if x.numel() * weight.shape[0] >= ONEDNN_MIN_MACS else None
     if op is None:
         out = torch.nn.functional.linear(x, weight, bias)
-        return torch.nn.functional.gelu(out) if gelu else out
+        return gelu(out) if apply_gelu else out
     x, weight = x.contiguous(), weight.contiguous()
-    if gelu:
+    if apply_gelu:
         return op(x, weight, bias, "gelu", [], "none")
     return op(x, weight, bias, "none", [], "")
 

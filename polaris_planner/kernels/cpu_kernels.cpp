@@ -80,6 +80,19 @@ void check_bool_mask(const at::Tensor& t, int64_t rows, int64_t cols, const char
 
 inline float gelu(float x) { return 0.5f * x * (1.0f + erf_rational(x * static_cast<float>(M_SQRT1_2))); }
 
+// GELU of a whole tensor, into a new one. PyTorch's CPU GELU runs through oneDNN, whose set-up per call
+// (~10-20 us) costs more than the arithmetic on the decoder's and heads' small tensors.
+at::Tensor gelu_tensor(const at::Tensor& x) {
+  check_float_cpu_contiguous(x, "x");
+  at::Tensor out = at::empty_like(x);
+  const float* px = x.data_ptr<float>();
+  float* po = out.data_ptr<float>();
+  at::parallel_for(0, x.numel(), 16384, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) po[i] = gelu(px[i]);
+  });
+  return out;
+}
+
 // Mean and inverse standard deviation of one row (biased variance, two passes over values in cache).
 inline void row_moments(const float* v, int64_t n, float eps, float& mean, float& rstd) {
   float sum = 0.0f;
@@ -184,47 +197,24 @@ at::Tensor bias_layer_norm_gelu_residual_layer_norm(const at::Tensor& x, const a
   return out;
 }
 
-// Dot products of one memory vector with 8 head queries at once: 8 independent accumulator chains of
-// 16-lane vectors (GCC/Clang vector extensions; unaligned loads), where one dot product at a time is
-// bound by the latency of its single chain of multiply-adds.
-constexpr int64_t kLanes = 16, kHeadBlock = 8;
-typedef float lanes_t __attribute__((vector_size(kLanes * sizeof(float)), aligned(alignof(float))));
-
-inline void head_block_dots(const float* q, const float* m, int64_t D, float* out) {
-  lanes_t acc[kHeadBlock] = {};
-  for (int64_t c = 0; c < D; c += kLanes) {
-    const lanes_t mc = *reinterpret_cast<const lanes_t*>(m + c);
-    for (int64_t h = 0; h < kHeadBlock; ++h) acc[h] += *reinterpret_cast<const lanes_t*>(q + h * D + c) * mc;
-  }
-  for (int64_t h = 0; h < kHeadBlock; ++h) {
-    float sum = 0.0f;
-    for (int64_t l = 0; l < kLanes; ++l) sum += acc[h][l];
-    out[h] = sum;
-  }
-}
-
 // Attention of one query row over its own pair memories, with the key projection already folded into
 // the per-head queries: scores_jh = q_h . m_j, weights = softmax over the valid keys j, and the weighted
 // memory sums context_h = sum_j w_jh m_j (the value projection is applied to them afterwards). mem
 // [N, D]; q [H, D]; valid [N] -> ctx [H, D], sums [H] (the weights' totals; 0 without a valid key).
-// Masked keys are never read. The scratch buffers hold N * H + 2 H floats.
+// Masked keys are never read. The scratch buffers hold N * H + 2 H floats. Any H and D; the network's
+// 8 heads take `attend_row_8_heads`.
 inline void attend_row(const float* mem, const float* q, const bool* valid, int64_t N, int64_t D, int64_t H,
                        float* weights, float* best, float* total, float* ctx, float* sums) {
   std::fill(best, best + H, -INFINITY);
   for (int64_t j = 0; j < N; ++j) {
     if (!valid[j]) continue;
     const float* mj = mem + j * D;
-    float* scores = weights + j * H;
-    if (H == kHeadBlock && D % kLanes == 0) {
-      head_block_dots(q, mj, D, scores);
-    } else {
-      for (int64_t h = 0; h < H; ++h) {
-        float dot = 0.0f;
-        for (int64_t c = 0; c < D; ++c) dot += q[h * D + c] * mj[c];
-        scores[h] = dot;
-      }
+    for (int64_t h = 0; h < H; ++h) {
+      float dot = 0.0f;
+      for (int64_t c = 0; c < D; ++c) dot += q[h * D + c] * mj[c];
+      weights[j * H + h] = dot;
+      best[h] = std::max(best[h], dot);
     }
-    for (int64_t h = 0; h < H; ++h) best[h] = std::max(best[h], scores[h]);
   }
   std::fill(total, total + H, 0.0f);
   for (int64_t j = 0; j < N; ++j)
@@ -236,14 +226,109 @@ inline void attend_row(const float* mem, const float* q, const bool* valid, int6
   for (int64_t h = 0; h < H; ++h) total[h] = total[h] > 0.0f ? 1.0f / total[h] : 0.0f;
   std::fill(ctx, ctx + H * D, 0.0f);
   std::fill(sums, sums + H, 0.0f);
-  for (int64_t j = 0; j < N; ++j) {  // key-major: each memory row is read once for all heads
+  for (int64_t j = 0; j < N; ++j) {
     if (!valid[j]) continue;
     const float* mj = mem + j * D;
     for (int64_t h = 0; h < H; ++h) {
       const float wj = weights[j * H + h] * total[h];
       sums[h] += wj;
-      float* ch = ctx + h * D;
-      for (int64_t c = 0; c < D; ++c) ch[c] += wj * mj[c];
+      for (int64_t c = 0; c < D; ++c) ctx[h * D + c] += wj * mj[c];
+    }
+  }
+}
+
+// `attend_row` for 8 heads and D a multiple of 32, register-blocked with GCC/Clang vector extensions
+// (16-lane vectors, unaligned loads): the scores of two keys at a time (16 accumulator chains share each
+// query load), reduced by a transpose-add tree of shuffles instead of one horizontal sum per head; the
+// softmax as 8-lane vectors over the heads; the context 32 channels at a time for all heads, so its 16
+// accumulators stay in registers over the keys instead of being loaded and stored once per key.
+constexpr int kLanes = 16, kHeads = 8, kContextChannels = 32;
+typedef float lanes_t __attribute__((vector_size(kLanes * sizeof(float)), aligned(alignof(float))));
+typedef float heads_t __attribute__((vector_size(kHeads * sizeof(float)), aligned(alignof(float))));
+
+inline lanes_t load_lanes(const float* p) { return *reinterpret_cast<const lanes_t*>(p); }
+
+// The 8 lane sums of acc[0..7], one per head.
+inline heads_t sum_lanes_per_head(const lanes_t* acc) {
+  lanes_t pairs[4], quads[2];
+  for (int p = 0; p < 4; ++p)  // lanes 0-7: head 2p folded to 8 partial sums; lanes 8-15: head 2p + 1
+    pairs[p] = __builtin_shufflevector(acc[2 * p], acc[2 * p + 1], 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21,
+                                       22, 23) +
+               __builtin_shufflevector(acc[2 * p], acc[2 * p + 1], 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28,
+                                       29, 30, 31);
+  for (int q = 0; q < 2; ++q)  // 4 partial sums for each of heads 4q .. 4q + 3
+    quads[q] = __builtin_shufflevector(pairs[2 * q], pairs[2 * q + 1], 0, 1, 2, 3, 8, 9, 10, 11, 16, 17, 18, 19, 24,
+                                       25, 26, 27) +
+               __builtin_shufflevector(pairs[2 * q], pairs[2 * q + 1], 4, 5, 6, 7, 12, 13, 14, 15, 20, 21, 22, 23, 28,
+                                       29, 30, 31);
+  const lanes_t twos =  // 2 partial sums for each of heads 0 .. 7
+      __builtin_shufflevector(quads[0], quads[1], 0, 1, 4, 5, 8, 9, 12, 13, 16, 17, 20, 21, 24, 25, 28, 29) +
+      __builtin_shufflevector(quads[0], quads[1], 2, 3, 6, 7, 10, 11, 14, 15, 18, 19, 22, 23, 26, 27, 30, 31);
+  return __builtin_shufflevector(twos, twos, 0, 2, 4, 6, 8, 10, 12, 14) +
+         __builtin_shufflevector(twos, twos, 1, 3, 5, 7, 9, 11, 13, 15);
+}
+
+// Scores of the 8 heads for keys m0 and m1 (m1 may be m0).
+inline void head_scores(const float* q, const float* m0, const float* m1, int64_t D, heads_t& s0, heads_t& s1) {
+  lanes_t acc0[kHeads] = {}, acc1[kHeads] = {};
+  for (int64_t c = 0; c < D; c += kLanes) {
+    const lanes_t a = load_lanes(m0 + c), b = load_lanes(m1 + c);
+    for (int h = 0; h < kHeads; ++h) {
+      const lanes_t qh = load_lanes(q + h * D + c);
+      acc0[h] += qh * a;
+      acc1[h] += qh * b;
+    }
+  }
+  s0 = sum_lanes_per_head(acc0);
+  s1 = sum_lanes_per_head(acc1);
+}
+
+inline heads_t exp_heads(heads_t x) {
+  heads_t out;
+  for (int h = 0; h < kHeads; ++h) out[h] = exp_poly(x[h]);
+  return out;
+}
+
+inline void attend_row_8_heads(const float* mem, const float* q, const bool* valid, int64_t N, int64_t D,
+                               heads_t* weights, int64_t* keys, float* ctx, float* sums) {
+  int64_t count = 0;  // the valid keys, in order
+  for (int64_t j = 0; j < N; ++j)
+    if (valid[j]) keys[count++] = j;
+  heads_t best = heads_t{} - INFINITY;
+  for (int64_t i = 0; i < count; i += 2) {
+    const int64_t second = i + 1 < count ? i + 1 : i;
+    heads_t s0, s1;
+    head_scores(q, mem + keys[i] * D, mem + keys[second] * D, D, s0, s1);
+    weights[i] = s0;
+    weights[second] = s1;
+    best = best > s0 ? best : s0;
+    best = best > s1 ? best : s1;
+  }
+  heads_t total = {};
+  for (int64_t i = 0; i < count; ++i) {
+    weights[i] = exp_heads(weights[i] - best);
+    total += weights[i];
+  }
+  const heads_t scale = total > 0.0f ? 1.0f / total : heads_t{};
+  heads_t weight_sum = {};
+  for (int64_t i = 0; i < count; ++i) {
+    weights[i] *= scale;
+    weight_sum += weights[i];
+  }
+  for (int h = 0; h < kHeads; ++h) sums[h] = weight_sum[h];
+  for (int64_t c0 = 0; c0 < D; c0 += kContextChannels) {
+    lanes_t lo[kHeads] = {}, hi[kHeads] = {};
+    for (int64_t i = 0; i < count; ++i) {
+      const float* mj = mem + keys[i] * D + c0;
+      const lanes_t a = load_lanes(mj), b = load_lanes(mj + kLanes);
+      for (int h = 0; h < kHeads; ++h) {
+        lo[h] += weights[i][h] * a;
+        hi[h] += weights[i][h] * b;
+      }
+    }
+    for (int h = 0; h < kHeads; ++h) {
+      *reinterpret_cast<lanes_t*>(ctx + h * D + c0) = lo[h];
+      *reinterpret_cast<lanes_t*>(ctx + h * D + c0 + kLanes) = hi[h];
     }
   }
 }
@@ -272,15 +357,22 @@ std::tuple<at::Tensor, at::Tensor> pair_memory_attention_(at::Tensor& x, const a
   const bool* pv = key_valid.data_ptr<bool>();
   float *pc = context.data_ptr<float>(), *ps = weight_sum.data_ptr<float>();
   const float e = static_cast<float>(eps);
+  const bool eight_heads = H == kHeads && D % kContextChannels == 0;
   at::parallel_for(0, Bt * R, 4, [&](int64_t begin, int64_t end) {
     std::vector<float> scratch(N * H + 2 * H);
+    std::vector<heads_t> head_weights(eight_heads ? N : 0);
+    std::vector<int64_t> keys(eight_heads ? N : 0);
     for (int64_t row = begin; row < end; ++row) {
       const int64_t b = row / R;
       float* mem = px + row * N * D;
       for (int64_t n = 0; n < N; ++n)
         add_layer_norm_gelu_row(mem + n * D, pk + (b * N + n) * D, pq + row * D, pw, pb, D, e);
-      attend_row(mem, pqm + row * H * D, pv + b * N, N, D, H, scratch.data(), scratch.data() + N * H,
-                 scratch.data() + N * H + H, pc + row * H * D, ps + row * H);
+      if (eight_heads)
+        attend_row_8_heads(mem, pqm + row * H * D, pv + b * N, N, D, head_weights.data(), keys.data(),
+                           pc + row * H * D, ps + row * H);
+      else
+        attend_row(mem, pqm + row * H * D, pv + b * N, N, D, H, scratch.data(), scratch.data() + N * H,
+                   scratch.data() + N * H + H, pc + row * H * D, ps + row * H);
     }
   });
   return {context, weight_sum};
@@ -408,6 +500,7 @@ TORCH_LIBRARY(polaris_cpu, m) {
   m.def("bias_layer_norm_gelu_residual_layer_norm(Tensor x, Tensor bias, Tensor residual, Tensor weight1, "
         "Tensor bias1, float eps1, Tensor weight2, Tensor bias2, float eps2) -> Tensor",
         &bias_layer_norm_gelu_residual_layer_norm);
+  m.def("gelu(Tensor x) -> Tensor", &gelu_tensor);
   m.def("mamba_conv_silu(Tensor xz, Tensor weight, Tensor bias, Tensor valid) -> Tensor", &mamba_conv_silu);
   m.def("mamba_scan_gate(Tensor u, Tensor dt, Tensor A, Tensor x_dbl, int bc_offset, Tensor D, Tensor xz, Tensor valid) "
         "-> Tensor",

@@ -33,7 +33,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-from polaris_planner.kernels import fused_inference, inference_linear
+from polaris_planner.kernels import fused_inference, gelu, inference_linear
 from polaris_planner.model.blocks import mlp
 
 # Pairs per row block: 8192 pairs x 128 channels x 4 bytes = 4 MB per block tensor. Measured (scene
@@ -89,9 +89,10 @@ class RelativeAttentionLayer(nn.Module):
         query_term = F.linear(query, linear.weight[:, e + d:], linear.bias)[:, :, None]  # (B, Q, 1, D)
         w_q, w_k, w_v = self.multihead_attn.in_proj_weight.chunk(3, dim=0)
         b_q, _, b_v = self.multihead_attn.in_proj_bias.chunk(3, dim=0)
-        q = F.linear(query, w_q, b_q).view(b, q_len, h, dh) * (1.0 / math.sqrt(dh))
-        # Key projection folded into the query: per-head queries in memory space (B, Q, H, D).
-        q_mem = torch.einsum("bqhc,hcd->bqhd", q, w_k.view(h, dh, d))
+        q = F.linear(query, w_q, b_q).view(b * q_len, h, dh) * (1.0 / math.sqrt(dh))
+        # Key projection folded into the query: per-head queries in memory space (B, Q, H, D), as one
+        # batched product over the heads (cheaper to issue than the einsum at these sizes).
+        q_mem = torch.bmm(q.transpose(0, 1), w_k.view(h, dh, d)).transpose(0, 1).reshape(b, q_len, h, d)
         kernels = fused_inference(query, key, *edges)
         if kernels is None:
             mask = None if key_valid is None else ~key_valid[:, None, :, None]  # (B, 1, N, 1)
@@ -114,11 +115,12 @@ class RelativeAttentionLayer(nn.Module):
                 new_edges.append(new_edge)
         # Value projection after the weighted sum (exact: it is linear); its bias scales with the
         # total weight, which is 1 except under attention dropout.
-        values = torch.einsum("bqhd,hcd->bqhc", torch.cat(contexts, dim=1), w_v.view(h, dh, d))
+        context = torch.cat(contexts, dim=1).view(b * q_len, h, d).transpose(0, 1)
+        values = torch.bmm(context, w_v.view(h, dh, d).transpose(1, 2)).transpose(0, 1).reshape(b, q_len, h, dh)
         values = values + b_v.view(h, dh) * torch.cat(weight_sums, dim=1)
         attended = self.multihead_attn.out_proj(values.reshape(b, q_len, d))
         x = self.norm2(query + self.dropout(attended))
-        x = self.norm3(x + self.dropout(self.linear2(self.dropout(F.gelu(self.linear1(x))))))
+        x = self.norm3(x + self.dropout(self.linear2(self.dropout(gelu(self.linear1(x))))))
         return x, (new_edges if self.update_edge else edges)
 
     def _pair_block(
@@ -202,5 +204,5 @@ class RelativeTransformer(nn.Module):
         if fused_inference(edge_input) is None:
             return self.edge_embed(edge_input)
         first, last = self.edge_embed[0], self.edge_embed[2]
-        hidden = inference_linear(edge_input.contiguous(), first.weight, first.bias, gelu=True)
+        hidden = inference_linear(edge_input.contiguous(), first.weight, first.bias, apply_gelu=True)
         return inference_linear(hidden, last.weight, last.bias)

@@ -105,19 +105,22 @@ def test_bad_input_is_refused_and_left_unchanged() -> None:
 
 
 @needs_kernels
-def test_pair_memory_attention_matches_layer_norm_gelu_then_softmax_attention() -> None:
-    x, key_term, query_term, weight, bias = _pair_inputs(batch=2, rows=3, keys=7, dim=16, seed=2)
-    q_mem = torch.randn(2, 3, 8, 16, generator=torch.Generator().manual_seed(5)) * 0.3
-    valid = torch.ones(2, 7, dtype=torch.bool)
-    valid[1, 2:5] = False
-    memory = F.gelu(F.layer_norm(x + key_term[:, None] + query_term[:, :, None], (16,), weight, bias, 1e-5))
+@pytest.mark.parametrize("dim", [16, 32, 64])  # 8 heads with D % 32 == 0 take the register-blocked path
+def test_pair_memory_attention_matches_layer_norm_gelu_then_softmax_attention(dim: int) -> None:
+    x, key_term, query_term, weight, bias = _pair_inputs(batch=3, rows=3, keys=7, dim=dim, seed=2)
+    q_mem = torch.randn(3, 3, 8, dim, generator=torch.Generator().manual_seed(5)) * 0.3
+    valid = torch.ones(3, 7, dtype=torch.bool)
+    valid[1, 2:5] = False  # 4 valid keys in sample 1, 7 (an odd count) in sample 0
+    valid[2] = False  # no valid key: zero weights and context
+    memory = F.gelu(F.layer_norm(x + key_term[:, None] + query_term[:, :, None], (dim,), weight, bias, 1e-5))
     scores = torch.einsum("brnd,brhd->brnh", memory, q_mem).masked_fill(~valid[:, None, :, None], float("-inf"))
-    weights = torch.softmax(scores, dim=2)
+    weights = torch.softmax(scores, dim=2).nan_to_num(0.0)
     got = x.clone()
     context, weight_sum = OPS.pair_memory_attention_(got, key_term, query_term, weight, bias, 1e-5, q_mem, valid)
     torch.testing.assert_close(got, memory, rtol=1e-5, atol=2e-6)
     torch.testing.assert_close(context, torch.einsum("brnh,brnd->brhd", weights, memory), rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(weight_sum, torch.ones(2, 3, 8, 1), rtol=0, atol=1e-6)
+    torch.testing.assert_close(weight_sum[:2], torch.ones(2, 3, 8, 1), rtol=0, atol=1e-6)
+    assert torch.all(weight_sum[2] == 0) and torch.all(context[2] == 0)
     # Masked keys do not reach the attention: changing their inputs changes no context.
     changed = x.clone()
     changed[1, :, 2:5] = 1e4
@@ -125,7 +128,8 @@ def test_pair_memory_attention_matches_layer_norm_gelu_then_softmax_attention() 
     torch.testing.assert_close(again, context, rtol=0, atol=1e-6)
     # Other head counts take the general dot-product loop.
     context4, _ = OPS.pair_memory_attention_(x.clone(), key_term, query_term, weight, bias, 1e-5, q_mem[:, :, :4].contiguous(), valid)
-    torch.testing.assert_close(context4, context[:, :, :4], rtol=1e-5, atol=1e-5)
+    weights4 = torch.softmax(scores[..., :4], dim=2).nan_to_num(0.0)
+    torch.testing.assert_close(context4, torch.einsum("brnh,brnd->brhd", weights4, memory), rtol=1e-5, atol=1e-5)
 
 
 @needs_kernels
@@ -201,17 +205,29 @@ def test_a_failed_build_falls_back_with_a_warning(tmp_path, monkeypatch, caplog)
     assert os.environ.get("PATH") == path_before
 
 
-@pytest.mark.parametrize("rows", [6, kernels.ONEDNN_MIN_ROWS + 3])
-@pytest.mark.parametrize("gelu", [False, True])
-def test_inference_linear_matches_linear(rows: int, gelu: bool) -> None:
-    """Below ONEDNN_MIN_ROWS it is F.linear itself; above, oneDNN's product where PyTorch has it."""
-    g = torch.Generator().manual_seed(4)
-    x, weight, bias = torch.randn(1, rows, 24, generator=g), torch.randn(40, 24, generator=g), torch.randn(40, generator=g)
-    expected = F.linear(x, weight, bias)
-    expected = F.gelu(expected) if gelu else expected
+@needs_kernels
+def test_gelu_matches_torch_and_keeps_autograd() -> None:
+    x = torch.linspace(-12.0, 12.0, 3003).view(3, 1001)[:, ::2]  # tails, zero and a strided view
     with torch.inference_mode():
-        got = kernels.inference_linear(x, weight, bias, gelu=gelu)
-    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+        got = kernels.gelu(x)
+    torch.testing.assert_close(got, F.gelu(x), rtol=1e-5, atol=1e-6)
+    leaf = x.clone().requires_grad_(True)
+    kernels.gelu(leaf).sum().backward()  # with a gradient recorded it is F.gelu itself
+    assert leaf.grad is not None and torch.isfinite(leaf.grad).all()
+
+
+@pytest.mark.parametrize("rows", [6, kernels.ONEDNN_MIN_MACS // (128 * 256) + 3])
+@pytest.mark.parametrize("apply_gelu", [False, True])
+def test_inference_linear_matches_linear(rows: int, apply_gelu: bool) -> None:
+    """Below ONEDNN_MIN_MACS multiply-adds it is F.linear itself; above, oneDNN's product where
+    PyTorch has it."""
+    g = torch.Generator().manual_seed(4)
+    x, weight, bias = (torch.randn(shape, generator=g) for shape in ((1, rows, 128), (256, 128), (256,)))
+    expected = F.linear(x, weight, bias)
+    expected = F.gelu(expected) if apply_gelu else expected
+    with torch.inference_mode():
+        got = kernels.inference_linear(x, weight, bias, apply_gelu=apply_gelu)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-4)
 
 
 @needs_kernels
