@@ -130,11 +130,15 @@ def _onednn_linear() -> Optional[Any]:
     return op
 
 
-# Multiply-adds (rows x in x out) from which oneDNN's product pays: below, its ~20-30 us larger call
-# overhead exceeds what its faster kernels save. Measured on this project's 2-core AMD machines (ms
-# ratio oneDNN / F.linear): 6 x 128 -> 256 2.0, 113 x 128 -> 256 1.14, 128 x 128 -> 512 0.99,
-# 693 x 256 -> 128 0.68, 693 x 128 -> 512 0.67, 1600 x 128 -> 512 0.68.
+# When oneDNN's product pays: from ONEDNN_MIN_MACS multiply-adds (rows x in x out), or from
+# ONEDNN_MIN_OUTPUTS output values (256 KB), where adding the bias (and GELU) inside the product saves
+# F.linear's bias copy (and a separate GELU pass) over an output that no longer sits in cache. Below
+# both, its ~20-30 us larger call overhead exceeds what it saves. Measured on this project's 2-core AMD
+# machines (time ratio oneDNN / F.linear): 6 x 128 -> 256 2.0, 113 x 128 -> 256 1.14,
+# 128 x 128 -> 512 0.99, 693 x 256 -> 128 0.68, 693 x 128 -> 512 0.67, 1600 x 128 -> 512 0.68;
+# 6441 x 5 -> 128 with GELU, caches flushed, 0.95.
 ONEDNN_MIN_MACS = 8 * 2**20
+ONEDNN_MIN_OUTPUTS = 2**16
 
 
 def gelu(x: torch.Tensor) -> torch.Tensor:
@@ -150,7 +154,9 @@ def inference_linear(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch
     oneDNN where available: it ran them 30 % faster than MKL's on this project's 2-core machines, the
     bias is added inside the product instead of copied into the output first, and the GELU is applied
     while the output is still in cache. Call it only where `fused_inference` allowed."""
-    op = _onednn_linear() if x.numel() * weight.shape[0] >= ONEDNN_MIN_MACS else None
+    outputs = x.numel() // max(x.shape[-1], 1) * weight.shape[0]
+    large = x.numel() * weight.shape[0] >= ONEDNN_MIN_MACS or outputs >= ONEDNN_MIN_OUTPUTS
+    op = _onednn_linear() if large else None
     if op is None:
         out = torch.nn.functional.linear(x, weight, bias)
         return gelu(out) if apply_gelu else out

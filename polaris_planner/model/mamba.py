@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Any, Callable, List, Optional, Tuple
+from typing import Any, Callable, List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn as nn
@@ -57,6 +57,11 @@ def _cuda_kernels() -> Tuple[Optional[ScanFn], Optional[ConvFn]]:
 def _kernels_for(x: Tensor) -> Tuple[Optional[ScanFn], Optional[ConvFn]]:
     """The fused kernels to use for tensors like x: only CUDA tensors have any."""
     return _cuda_kernels() if x.is_cuda else (None, None)
+
+
+def _stack_directions(tensors: Sequence[Tensor]) -> Tensor:
+    """torch.stack over the scan directions: [K, ...]; for the usual single direction a view, not a copy."""
+    return tensors[0].unsqueeze(0) if len(tensors) == 1 else torch.stack(list(tensors))
 
 
 def _causal_conv_silu_torch(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
@@ -326,8 +331,8 @@ class Mamba(nn.Module):
         if invalid is not None:
             x = x.masked_fill(invalid, 0.0)
 
-        conv_w = torch.stack([conv.weight.squeeze(1) for conv in convs])  # [K, d, W]
-        conv_b = None if self.conv1d.bias is None else torch.stack([conv.bias for conv in convs])
+        conv_w = _stack_directions([conv.weight.squeeze(1) for conv in convs])  # [K, d, W]
+        conv_b = None if self.conv1d.bias is None else _stack_directions([conv.bias for conv in convs])
         scan_fn, conv_fn = _kernels_for(x)
         if conv_fn is not None:
             u = _causal_conv_silu_cuda(conv_fn, per_direction(x), conv_w, conv_b)
@@ -336,17 +341,17 @@ class Mamba(nn.Module):
 
         # x_proj and dt_proj of all directions as batched matmuls over [K, L * B, features].
         n_dir, length, batch, d_inner = u.shape
-        x_dbl = torch.bmm(u.reshape(n_dir, -1, d_inner), torch.stack([lin.weight.t() for lin in x_projs]))
+        x_dbl = torch.bmm(u.reshape(n_dir, -1, d_inner), _stack_directions([lin.weight.t() for lin in x_projs]))
         dt, Bm, Cm = x_dbl.split([self.dt_rank, self.d_state, self.d_state], dim=-1)
-        dt_w = torch.stack([lin.weight.t() for lin in dt_projs])
-        dt_b = torch.stack([lin.bias for lin in dt_projs]).unsqueeze(1)
+        dt_w = _stack_directions([lin.weight.t() for lin in dt_projs])
+        dt_b = _stack_directions([lin.bias for lin in dt_projs]).unsqueeze(1)
         delta = F.softplus(torch.baddbmm(dt_b, dt, dt_w)).view(n_dir, length, batch, d_inner)
         if invalid is not None:
             delta = delta.masked_fill(per_direction(invalid), 0.0)
         Bm = Bm.reshape(n_dir, length, batch, self.d_state)
         Cm = Cm.reshape(n_dir, length, batch, self.d_state)
-        A = -torch.exp(torch.stack(a_logs))
-        D = torch.stack(skips)
+        A = -torch.exp(_stack_directions(a_logs))
+        D = _stack_directions(skips)
 
         scan = functools.partial(_selective_scan_cuda, scan_fn) if scan_fn is not None else _selective_scan_torch
         y = scan(u, delta, A, Bm, Cm, D)
@@ -366,17 +371,17 @@ class Mamba(nn.Module):
             valid = torch.ones(batch, length, dtype=torch.bool)
         valid = valid.to(torch.bool).contiguous()
         xz = inference_linear(hidden_states.transpose(0, 1).contiguous(), self.in_proj.weight, self.in_proj.bias)
-        conv_w = torch.stack([conv.weight.squeeze(1) for conv in convs])  # [K, d, W]
-        conv_b = torch.stack([conv.bias if conv.bias is not None else conv.weight.new_zeros(self.d_inner)
-                              for conv in convs])
+        conv_w = _stack_directions([conv.weight.squeeze(1) for conv in convs])  # [K, d, W]
+        conv_b = _stack_directions([conv.bias if conv.bias is not None else conv.weight.new_zeros(self.d_inner)
+                                    for conv in convs])
         u = kernels.mamba_conv_silu(xz, conv_w, conv_b, valid)  # [K, L, B, d]
         n_dir = u.shape[0]
-        x_dbl = torch.bmm(u.view(n_dir, -1, self.d_inner), torch.stack([lin.weight.t() for lin in x_projs]))
-        dt_w = torch.stack([lin.weight.t() for lin in dt_projs])
-        dt_b = torch.stack([lin.bias for lin in dt_projs]).unsqueeze(1)
+        x_dbl = torch.bmm(u.view(n_dir, -1, self.d_inner), _stack_directions([lin.weight.t() for lin in x_projs]))
+        dt_w = _stack_directions([lin.weight.t() for lin in dt_projs])
+        dt_b = _stack_directions([lin.bias for lin in dt_projs]).unsqueeze(1)
         dt = torch.baddbmm(dt_b, x_dbl[..., : self.dt_rank], dt_w).view_as(u)
-        A = (-torch.exp(torch.stack(a_logs))).transpose(1, 2).contiguous()  # [K, N, d]
-        y = kernels.mamba_scan_gate(u, dt, A, x_dbl, self.dt_rank, torch.stack(skips), xz, valid)  # [L, B, d]
+        A = (-torch.exp(_stack_directions(a_logs))).transpose(1, 2).contiguous()  # [K, N, d]
+        y = kernels.mamba_scan_gate(u, dt, A, x_dbl, self.dt_rank, _stack_directions(skips), xz, valid)  # [L, B, d]
         return inference_linear(y, self.out_proj.weight, self.out_proj.bias).transpose(0, 1).contiguous()
 
 

@@ -216,13 +216,20 @@ def test_gelu_matches_torch_and_keeps_autograd() -> None:
     assert leaf.grad is not None and torch.isfinite(leaf.grad).all()
 
 
-@pytest.mark.parametrize("rows", [6, kernels.ONEDNN_MIN_MACS // (128 * 256) + 3])
+@pytest.mark.parametrize(
+    "rows, in_dim",
+    [
+        (6, 128),  # F.linear
+        (kernels.ONEDNN_MIN_MACS // (128 * 256) + 3, 128),  # oneDNN: enough multiply-adds
+        (kernels.ONEDNN_MIN_OUTPUTS // 256 + 3, 5),  # oneDNN: a large output from a narrow input
+    ],
+)
 @pytest.mark.parametrize("apply_gelu", [False, True])
-def test_inference_linear_matches_linear(rows: int, apply_gelu: bool) -> None:
-    """Below ONEDNN_MIN_MACS multiply-adds it is F.linear itself; above, oneDNN's product where
-    PyTorch has it."""
+def test_inference_linear_matches_linear(rows: int, in_dim: int, apply_gelu: bool) -> None:
+    """Small products are F.linear itself; large ones (by multiply-adds or by output size) oneDNN's
+    where PyTorch has it; the results agree either way."""
     g = torch.Generator().manual_seed(4)
-    x, weight, bias = (torch.randn(shape, generator=g) for shape in ((1, rows, 128), (256, 128), (256,)))
+    x, weight, bias = (torch.randn(shape, generator=g) for shape in ((1, rows, in_dim), (256, in_dim), (256,)))
     expected = F.linear(x, weight, bias)
     expected = F.gelu(expected) if apply_gelu else expected
     with torch.inference_mode():
