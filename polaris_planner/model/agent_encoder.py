@@ -40,12 +40,11 @@ class AgentEncoder(nn.Module):
         flat_valid = agent_valid.reshape(b * a)
         x = self.step_embed(steps.reshape(b * a, t, -1)[flat_valid])
         valid = step_valid.reshape(b * a, t)[flat_valid]
-        x = self.mamba(x, valid)
         # Last valid step of each sequence (the current step when the agent is observed now).
         steps_idx = torch.arange(t, device=x.device).expand_as(valid)
         last = torch.where(valid, steps_idx, 0).amax(dim=1)
-        tokens = x[torch.arange(x.shape[0], device=x.device), last]
-        out = x.new_zeros(b * a, x.shape[-1])
+        tokens = self.mamba(x, valid, steps=last)
+        out = tokens.new_zeros(b * a, tokens.shape[-1])
         out[flat_valid] = tokens
         out = out.view(b, a, -1)
         return out + self.type_embed[agent_type] * agent_valid[..., None]

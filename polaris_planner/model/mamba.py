@@ -310,15 +310,17 @@ class Mamba(nn.Module):
             dirs.append((self.conv1d_b, self.x_proj_b, self.dt_proj_b, self.A_b_log, self.D_b))
         return dirs
 
-    def forward(self, hidden_states: Tensor, valid: Optional[Tensor] = None) -> Tensor:
-        """hidden_states [B, L, d_model], valid bool [B, L] or None -> [B, L, d_model] (0 at invalid steps).
+    def forward(self, hidden_states: Tensor, valid: Optional[Tensor] = None, steps: Optional[Tensor] = None) -> Tensor:
+        """hidden_states [B, L, d_model], valid bool [B, L] or None -> [B, L, d_model] (0 at invalid steps);
+        with `steps` (long [B]), only each sequence's output at its step steps[b]: [B, d_model]. The scan
+        still runs through every step, but the output projection only for those.
 
         Works time-major ([L, B, ...]) inside, with the K scan directions stacked in front ([K, L, B, ...],
         the backward one time-reversed), so both directions share every op and the scan loop.
         """
         kernels = fused_inference(hidden_states)
         if kernels is not None:
-            return self._forward_fused(kernels, hidden_states, valid)
+            return self._forward_fused(kernels, hidden_states, valid, steps)
         convs, x_projs, dt_projs, a_logs, skips = zip(*self._directions())
         both = self.bidirectional
 
@@ -359,9 +361,13 @@ class Mamba(nn.Module):
         y = y * F.silu(z)
         if invalid is not None:
             y = y.masked_fill(invalid, 0.0)
+        if steps is not None:
+            return F.linear(_at_steps(y, steps), self.out_proj.weight, self.out_proj.bias)
         return F.linear(y, self.out_proj.weight, self.out_proj.bias).transpose(0, 1).contiguous()
 
-    def _forward_fused(self, kernels: Any, hidden_states: Tensor, valid: Optional[Tensor]) -> Tensor:
+    def _forward_fused(
+        self, kernels: Any, hidden_states: Tensor, valid: Optional[Tensor], steps: Optional[Tensor]
+    ) -> Tensor:
         """`forward` for CPU inference with the compiled kernels (`polaris_planner.kernels`): the
         masking, convolution + SiLU, softplus, scans, skip and gate run in two kernels between the
         projections, which stay PyTorch matrix products. Same mathematics and masking as `forward`."""
@@ -382,7 +388,14 @@ class Mamba(nn.Module):
         dt = torch.baddbmm(dt_b, x_dbl[..., : self.dt_rank], dt_w).view_as(u)
         A = (-torch.exp(_stack_directions(a_logs))).transpose(1, 2).contiguous()  # [K, N, d]
         y = kernels.mamba_scan_gate(u, dt, A, x_dbl, self.dt_rank, _stack_directions(skips), xz, valid)  # [L, B, d]
+        if steps is not None:
+            return inference_linear(_at_steps(y, steps), self.out_proj.weight, self.out_proj.bias)
         return inference_linear(y, self.out_proj.weight, self.out_proj.bias).transpose(0, 1).contiguous()
+
+
+def _at_steps(time_major: Tensor, steps: Tensor) -> Tensor:
+    """[L, B, ...] -> [B, ...]: sequence b at its step steps[b]."""
+    return time_major[steps, torch.arange(time_major.shape[1], device=time_major.device)]
 
 
 class RMSNorm(nn.Module):
@@ -410,8 +423,12 @@ class MambaLayer(nn.Module):
         self.mixer = Mamba(d_model, d_state=d_state, d_conv=d_conv, expand=expand, bidirectional=bidirectional)
         self.norm = RMSNorm(d_model)
 
-    def forward(self, x: Tensor, valid: Optional[Tensor] = None) -> Tensor:
-        return x + self.mixer(self.norm(x), valid)
+    def forward(self, x: Tensor, valid: Optional[Tensor] = None, steps: Optional[Tensor] = None) -> Tensor:
+        """x [B, L, d_model] -> [B, L, d_model], or with `steps` (long [B]) [B, d_model] at those steps."""
+        mixed = self.mixer(self.norm(x), valid, steps)
+        if steps is None:
+            return x + mixed
+        return x[torch.arange(x.shape[0], device=x.device), steps] + mixed
 
 
 class MambaEncoder(nn.Module):
@@ -437,10 +454,14 @@ class MambaEncoder(nn.Module):
         )
         self.norm_f = RMSNorm(d_model)
 
-    def forward(self, x: Tensor, valid: Optional[Tensor] = None) -> Tensor:
-        """x [B, L, d_model], valid bool [B, L] or None -> [B, L, d_model]."""
+    def forward(self, x: Tensor, valid: Optional[Tensor] = None, steps: Optional[Tensor] = None) -> Tensor:
+        """x [B, L, d_model], valid bool [B, L] or None -> [B, L, d_model]; with `steps` (long [B]) only
+        the output at step steps[b] of each sequence, [B, d_model], which spares the last layer's output
+        projection and the final norm at every other step."""
         if valid is not None:
             x = x.masked_fill(~valid.to(torch.bool).unsqueeze(-1), 0.0)
-        for layer in self.layers:
-            x = layer(x, valid)
+        if steps is not None and not len(self.layers):
+            x = x[torch.arange(x.shape[0], device=x.device), steps]
+        for index, layer in enumerate(self.layers):
+            x = layer(x, valid, steps if index == len(self.layers) - 1 else None)
         return self.norm_f(x)

@@ -196,6 +196,21 @@ def test_encoder_leading_invalid_steps_equal_cut_sequence(bidirectional: bool) -
     assert torch.equal(out[:, :k], torch.zeros_like(out[:, :k]))
 
 
+@pytest.mark.parametrize("bidirectional", [False, True])
+@pytest.mark.parametrize("inference", [False, True])  # autograd path, and the compiled kernels where built
+def test_encoder_output_at_given_steps_equals_the_full_output_there(bidirectional: bool, inference: bool) -> None:
+    torch.manual_seed(0)
+    enc = _perturb(MambaEncoder(D_MODEL, num_layers=2, d_state=D_STATE, bidirectional=bidirectional))
+    x, valid = _inputs(5, 9), _mask(5, 9)
+    steps = torch.tensor([8, 0, 5, 3, 2])  # also an invalid step (row 4 has none valid)
+    context = torch.inference_mode() if inference else torch.enable_grad()
+    with context:
+        full = enc(x, valid)
+        picked = enc(x, valid, steps=steps)
+    assert picked.shape == (5, D_MODEL)
+    torch.testing.assert_close(picked, full[torch.arange(5), steps], rtol=1e-6, atol=1e-6)
+
+
 def test_layer_passes_input_through_at_invalid_steps() -> None:
     torch.manual_seed(0)
     layer = MambaLayer(D_MODEL, d_state=D_STATE)
