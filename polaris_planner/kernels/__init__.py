@@ -139,6 +139,10 @@ def _onednn_linear() -> Optional[Any]:
 # 6441 x 5 -> 128 with GELU, caches flushed, 0.95.
 ONEDNN_MIN_MACS = 8 * 2**20
 ONEDNN_MIN_OUTPUTS = 2**16
+# Inputs of at most this many features (the edge MLP's 5, a PointNet's 4) take the kernels' own
+# `narrow_linear`: measured, caches flushed, 0.6-0.7 of oneDNN's or F.linear's time for the edge MLP's
+# first layer with its GELU (6441 x 5 -> 128: 636 against 896 / 1037 us), on a par for a PointNet's.
+NARROW_MAX_IN = 16
 
 
 def gelu(x: torch.Tensor) -> torch.Tensor:
@@ -153,7 +157,12 @@ def inference_linear(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch
     """F.linear (then exact GELU when `apply_gelu`) for inference on CPU. Large products go through
     oneDNN where available: it ran them 30 % faster than MKL's on this project's 2-core machines, the
     bias is added inside the product instead of copied into the output first, and the GELU is applied
-    while the output is still in cache. Call it only where `fused_inference` allowed."""
+    while the output is still in cache; products over a few input features run in the kernels' own
+    loop (`NARROW_MAX_IN`). Call it only where `fused_inference` allowed."""
+    kernels = cpu_kernels()
+    if weight.shape[1] <= NARROW_MAX_IN and kernels is not None:
+        bias = weight.new_zeros(weight.shape[0]) if bias is None else bias.contiguous()
+        return kernels.narrow_linear(x.contiguous(), weight.contiguous(), bias, apply_gelu)
     outputs = x.numel() // max(x.shape[-1], 1) * weight.shape[0]
     large = x.numel() * weight.shape[0] >= ONEDNN_MIN_MACS or outputs >= ONEDNN_MIN_OUTPUTS
     op = _onednn_linear() if large else None

@@ -93,6 +93,39 @@ at::Tensor gelu_tensor(const at::Tensor& x) {
   return out;
 }
 
+// y = x W^T + b (then GELU when apply_gelu) for inputs of a few features (the edge MLP's 5, a PointNet's
+// 4): each output row is K multiply-add passes of the transposed weight's rows over the output channels.
+// A GEMM library's K-blocked kernels and set-up gain nothing at such K, and the GELU is applied while
+// the row is in cache. x [..., K]; weight [C, K]; bias [C] -> [..., C].
+at::Tensor narrow_linear(const at::Tensor& x, const at::Tensor& weight, const at::Tensor& bias, bool apply_gelu) {
+  for (auto [t, name] : {std::pair{x, "x"}, {weight, "weight"}, {bias, "bias"}}) check_float_cpu_contiguous(t, name);
+  TORCH_CHECK(x.dim() >= 1 && weight.dim() == 2 && weight.size(1) == x.size(-1),
+              "weight must be [out, in] with in = x.size(-1)");
+  const int64_t K = weight.size(1), C = weight.size(0), rows = K ? x.numel() / K : 0;
+  TORCH_CHECK(bias.numel() == C, "bias must have one value per output");
+  std::vector<int64_t> shape(x.sizes().begin(), x.sizes().end());
+  shape.back() = C;
+  at::Tensor out = at::empty(shape, x.options());
+  const at::Tensor transposed = weight.t().contiguous();  // [K, C]
+  const float *px = x.data_ptr<float>(), *pw = transposed.data_ptr<float>(), *pb = bias.data_ptr<float>();
+  float* po = out.data_ptr<float>();
+  at::parallel_for(0, rows, 256, [&](int64_t begin, int64_t end) {
+    for (int64_t row = begin; row < end; ++row) {
+      const float* xr = px + row * K;
+      float* o = po + row * C;
+      for (int64_t c = 0; c < C; ++c) o[c] = pb[c];
+      for (int64_t k = 0; k < K; ++k) {
+        const float xk = xr[k];
+        const float* wk = pw + k * C;
+        for (int64_t c = 0; c < C; ++c) o[c] += xk * wk[c];
+      }
+      if (apply_gelu)
+        for (int64_t c = 0; c < C; ++c) o[c] = gelu(o[c]);
+    }
+  });
+  return out;
+}
+
 // Mean and inverse standard deviation of one row (biased variance, two passes over values in cache).
 inline void row_moments(const float* v, int64_t n, float eps, float& mean, float& rstd) {
   float sum = 0.0f;
@@ -501,6 +534,7 @@ TORCH_LIBRARY(polaris_cpu, m) {
         "Tensor bias1, float eps1, Tensor weight2, Tensor bias2, float eps2) -> Tensor",
         &bias_layer_norm_gelu_residual_layer_norm);
   m.def("gelu(Tensor x) -> Tensor", &gelu_tensor);
+  m.def("narrow_linear(Tensor x, Tensor weight, Tensor bias, bool apply_gelu) -> Tensor", &narrow_linear);
   m.def("mamba_conv_silu(Tensor xz, Tensor weight, Tensor bias, Tensor valid) -> Tensor", &mamba_conv_silu);
   m.def("mamba_scan_gate(Tensor u, Tensor dt, Tensor A, Tensor x_dbl, int bc_offset, Tensor D, Tensor xz, Tensor valid) "
         "-> Tensor",

@@ -221,13 +221,15 @@ def test_gelu_matches_torch_and_keeps_autograd() -> None:
     [
         (6, 128),  # F.linear
         (kernels.ONEDNN_MIN_MACS // (128 * 256) + 3, 128),  # oneDNN: enough multiply-adds
-        (kernels.ONEDNN_MIN_OUTPUTS // 256 + 3, 5),  # oneDNN: a large output from a narrow input
+        (kernels.ONEDNN_MIN_MACS // (128 * 256) + 3, kernels.NARROW_MAX_IN + 1),  # oneDNN: a large output
+        (kernels.ONEDNN_MIN_OUTPUTS // 256 + 3, 5),  # the kernels' narrow-input loop
+        (1, 1),
     ],
 )
 @pytest.mark.parametrize("apply_gelu", [False, True])
 def test_inference_linear_matches_linear(rows: int, in_dim: int, apply_gelu: bool) -> None:
     """Small products are F.linear itself; large ones (by multiply-adds or by output size) oneDNN's
-    where PyTorch has it; the results agree either way."""
+    where PyTorch has it, those over a few input features the kernels' own; the results agree."""
     g = torch.Generator().manual_seed(4)
     x, weight, bias = (torch.randn(shape, generator=g) for shape in ((1, rows, in_dim), (256, in_dim), (256,)))
     expected = F.linear(x, weight, bias)
@@ -235,6 +237,15 @@ def test_inference_linear_matches_linear(rows: int, in_dim: int, apply_gelu: boo
     with torch.inference_mode():
         got = kernels.inference_linear(x, weight, bias, apply_gelu=apply_gelu)
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-4)
+
+
+@needs_kernels
+def test_narrow_linear_refuses_mismatched_shapes() -> None:
+    x, weight, bias = torch.randn(3, 5), torch.randn(8, 4), torch.randn(8)
+    with pytest.raises(RuntimeError, match="weight must be"):
+        OPS.narrow_linear(x, weight, bias, False)
+    with pytest.raises(RuntimeError, match="bias must have"):
+        OPS.narrow_linear(x, torch.randn(8, 5), bias[:7].contiguous(), False)
 
 
 @needs_kernels
