@@ -425,14 +425,15 @@ at::Tensor mamba_conv_silu(const at::Tensor& xz, const at::Tensor& weight, const
   TORCH_CHECK(bias.dim() == 2 && bias.size(0) == K && bias.size(1) == d, "bias must be [K, d]");
   check_bool_mask(valid, B, L, "valid must be a contiguous bool [B, L] CPU tensor");
   at::Tensor u = at::empty({K, L, B, d}, xz.options());
-  const float *px = xz.data_ptr<float>(), *pw = weight.data_ptr<float>(), *pb = bias.data_ptr<float>();
+  const at::Tensor taps = weight.transpose(1, 2).contiguous();  // [K, W, d]: each tap's weights contiguous
+  const float *px = xz.data_ptr<float>(), *pw = taps.data_ptr<float>(), *pb = bias.data_ptr<float>();
   const bool* pv = valid.data_ptr<bool>();
   float* pu = u.data_ptr<float>();
   at::parallel_for(0, K * L * B, 16, [&](int64_t begin, int64_t end) {
     std::vector<float> acc(d);
     for (int64_t task = begin; task < end; ++task) {
       const int64_t k = task / (L * B), t = (task / B) % L, b = task % B;
-      const float *wk = pw + k * d * W, *bk = pb + k * d;
+      const float *wk = pw + k * W * d, *bk = pb + k * d;
       for (int64_t c = 0; c < d; ++c) acc[c] = bk[c];
       for (int64_t i = 0; i < W; ++i) {
         const int64_t s = t - (W - 1) + i;  // step of the direction's own sequence
@@ -440,7 +441,7 @@ at::Tensor mamba_conv_silu(const at::Tensor& xz, const at::Tensor& weight, const
         const int64_t step = k == 0 ? s : L - 1 - s;  // the same step in original time
         if (!pv[b * L + step]) continue;
         const float* xs = px + (step * B + b) * 2 * d;
-        for (int64_t c = 0; c < d; ++c) acc[c] += wk[c * W + i] * xs[c];
+        for (int64_t c = 0; c < d; ++c) acc[c] += wk[i * d + c] * xs[c];
       }
       float* out = pu + ((k * L + t) * B + b) * d;
       for (int64_t c = 0; c < d; ++c) out[c] = silu(acc[c]);
