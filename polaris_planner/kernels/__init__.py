@@ -7,7 +7,8 @@ scan with its state kept in cache, together with Mamba's convolution, gates and 
 `inference_linear` sends the large products through oneDNN. They are used only where no gradient is
 recorded (`torch.no_grad` / `torch.inference_mode`, as in the planner and evaluation), on float32 CPU
 tensors; training and everything else take the PyTorch path, which the tests compare them against.
-Measured: 0.63-0.67 of the PyTorch path's time for a nuPlan-sized forward (docs/network.md).
+Measured: 0.6-0.8 of the PyTorch path's time for a nuPlan-sized forward at batch 1, about half at batch 8
+and at the Argoverse 2 size, depending on the load of the shared machine (docs/network.md).
 
 The source is compiled by `torch.utils.cpp_extension` (a C++ compiler with OpenMP and `ninja`
 are needed: the `ninja` package is a dependency) for this machine's instruction set, once per
