@@ -393,7 +393,7 @@ std::tuple<at::Tensor, at::Tensor> pair_memory_attention_(at::Tensor& x, const a
   const float e = static_cast<float>(eps);
   const bool eight_heads = H == kHeads && D % kContextChannels == 0;
   at::parallel_for(0, Bt * R, 4, [&](int64_t begin, int64_t end) {
-    std::vector<float> scratch(N * H + 2 * H);
+    std::vector<float> scratch(eight_heads ? 0 : N * H + 2 * H);
     std::vector<heads_t> head_weights(eight_heads ? N : 0);
     std::vector<int64_t> keys(eight_heads ? N : 0);
     for (int64_t row = begin; row < end; ++row) {
