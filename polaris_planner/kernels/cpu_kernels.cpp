@@ -2,8 +2,9 @@
 // gates, and the relative layers' row-wise LayerNorm / GELU chains and attention over pair memories.
 // Each replaces a sequence of PyTorch ops that would otherwise stream the same tensor through memory
 // several times (or, for the scan, issue five small ops per time step). Two more, a GELU and a product
-// over a few input features, replace single PyTorch ops whose set-up costs more than their arithmetic. Compiled on first use by
-// polaris_planner.kernels; the PyTorch implementations stay the reference and the training path.
+// over a few input features, replace single PyTorch ops whose set-up costs more than their arithmetic.
+// Compiled on first use by polaris_planner.kernels; the PyTorch implementations stay the reference and
+// the training path.
 //
 // Built with -O3 -ffast-math -fopenmp and the host's instruction set: the inner loops over channels
 // are vectorised (exp and erf as branch-free polynomials, log1p through glibc's vector math library).
