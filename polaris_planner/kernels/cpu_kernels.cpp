@@ -197,13 +197,13 @@ void add_layer_norm_gelu_(at::Tensor& x, const std::optional<at::Tensor>& key_te
   });
 }
 
-// out = LayerNorm_2(residual + GELU(LayerNorm_1(x + bias))), the residual edge update, with x the bias-free
-// product of the edge projection (adding its bias here saves the pass that addmm spends copying it).
-// x, residual [..., D]; bias and the norms' parameters [D].
-at::Tensor bias_layer_norm_gelu_residual_layer_norm(const at::Tensor& x, const at::Tensor& bias,
-                                                    const at::Tensor& residual, const at::Tensor& weight1,
-                                                    const at::Tensor& bias1, double eps1, const at::Tensor& weight2,
-                                                    const at::Tensor& bias2, double eps2) {
+// In place: x <- LayerNorm_2(residual + GELU(LayerNorm_1(x + bias))), the residual edge update, with x the
+// bias-free product of the edge projection (adding its bias here saves the pass that addmm spends copying
+// it). Writing over x, which this pass reads anyway, instead of a fresh tensor spares the memory traffic
+// of bringing a new 3 MB block into cache. x, residual [..., D]; bias and the norms' parameters [D].
+void bias_layer_norm_gelu_residual_layer_norm_(at::Tensor& x, const at::Tensor& bias, const at::Tensor& residual,
+                                               const at::Tensor& weight1, const at::Tensor& bias1, double eps1,
+                                               const at::Tensor& weight2, const at::Tensor& bias2, double eps2) {
   for (auto [t, name] : {std::pair{x, "x"}, {bias, "bias"}, {residual, "residual"}, {weight1, "weight1"},
                          {bias1, "bias1"}, {weight2, "weight2"}, {bias2, "bias2"}})
     check_float_cpu_contiguous(t, name);
@@ -211,17 +211,16 @@ at::Tensor bias_layer_norm_gelu_residual_layer_norm(const at::Tensor& x, const a
   const int64_t D = x.size(-1), rows = x.numel() / std::max<int64_t>(D, 1);
   for (const at::Tensor& p : {bias, weight1, bias1, weight2, bias2})
     TORCH_CHECK(p.numel() == D, "bias and norm parameters must have D elements");
-  at::Tensor out = at::empty_like(x);
-  const float *px = x.data_ptr<float>(), *pbias = bias.data_ptr<float>(), *pr = residual.data_ptr<float>();
+  float* px = x.data_ptr<float>();
+  const float *pbias = bias.data_ptr<float>(), *pr = residual.data_ptr<float>();
   const float *w1 = weight1.data_ptr<float>(), *b1 = bias1.data_ptr<float>();
   const float *w2 = weight2.data_ptr<float>(), *b2 = bias2.data_ptr<float>();
-  float* po = out.data_ptr<float>();
   const float e1 = static_cast<float>(eps1), e2 = static_cast<float>(eps2);
   at::parallel_for(0, rows, 64, [&](int64_t begin, int64_t end) {
     for (int64_t row = begin; row < end; ++row) {
-      const float *v = px + row * D, *res = pr + row * D;
-      float* o = po + row * D;
-      for (int64_t c = 0; c < D; ++c) o[c] = v[c] + pbias[c];
+      float* o = px + row * D;
+      const float* res = pr + row * D;
+      for (int64_t c = 0; c < D; ++c) o[c] += pbias[c];
       float mean, rstd;
       row_moments(o, D, e1, mean, rstd);
       for (int64_t c = 0; c < D; ++c) o[c] = res[c] + gelu((o[c] - mean) * rstd * w1[c] + b1[c]);
@@ -229,7 +228,6 @@ at::Tensor bias_layer_norm_gelu_residual_layer_norm(const at::Tensor& x, const a
       for (int64_t c = 0; c < D; ++c) o[c] = (o[c] - mean) * rstd * w2[c] + b2[c];
     }
   });
-  return out;
 }
 
 // Attention of one query row over its own pair memories, with the key projection already folded into
@@ -533,9 +531,9 @@ TORCH_LIBRARY(polaris_cpu, m) {
   m.def("add_layer_norm_gelu_(Tensor(a!) x, Tensor? key_term, Tensor? query_term, Tensor weight, Tensor bias, float eps) "
         "-> ()",
         &add_layer_norm_gelu_);
-  m.def("bias_layer_norm_gelu_residual_layer_norm(Tensor x, Tensor bias, Tensor residual, Tensor weight1, "
-        "Tensor bias1, float eps1, Tensor weight2, Tensor bias2, float eps2) -> Tensor",
-        &bias_layer_norm_gelu_residual_layer_norm);
+  m.def("bias_layer_norm_gelu_residual_layer_norm_(Tensor(a!) x, Tensor bias, Tensor residual, Tensor weight1, "
+        "Tensor bias1, float eps1, Tensor weight2, Tensor bias2, float eps2) -> ()",
+        &bias_layer_norm_gelu_residual_layer_norm_);
   m.def("gelu(Tensor x) -> Tensor", &gelu_tensor);
   m.def("narrow_linear(Tensor x, Tensor weight, Tensor bias, bool apply_gelu) -> Tensor", &narrow_linear);
   m.def("mamba_conv_silu(Tensor xz, Tensor weight, Tensor bias, Tensor valid) -> Tensor", &mamba_conv_silu);

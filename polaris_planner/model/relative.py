@@ -154,8 +154,9 @@ class RelativeAttentionLayer(nn.Module):
         new_edge = None
         if self.update_edge:
             linear, norm = self.proj_edge[0], self.proj_edge[1]
-            new_edge = kernels.bias_layer_norm_gelu_residual_layer_norm(
-                inference_linear(memory, linear.weight), linear.bias, edge, norm.weight, norm.bias, norm.eps,
+            new_edge = inference_linear(memory, linear.weight)  # a fresh tensor: the kernel overwrites it
+            kernels.bias_layer_norm_gelu_residual_layer_norm_(
+                new_edge, linear.bias, edge, norm.weight, norm.bias, norm.eps,
                 self.norm_edge.weight, self.norm_edge.bias, self.norm_edge.eps,
             )
         return context, weight_sum, new_edge

@@ -87,7 +87,8 @@ def test_edge_update_matches_pytorch() -> None:
     weight2, bias2 = torch.rand(x.shape[-1]) + 0.5, torch.randn(x.shape[-1])
     d = x.shape[-1]
     expected = F.layer_norm(residual + F.gelu(F.layer_norm(x + bias, (d,), weight1, bias1, 1e-5)), (d,), weight2, bias2, 1e-6)
-    got = OPS.bias_layer_norm_gelu_residual_layer_norm(x, bias, residual, weight1, bias1, 1e-5, weight2, bias2, 1e-6)
+    got = x.clone()
+    OPS.bias_layer_norm_gelu_residual_layer_norm_(got, bias, residual, weight1, bias1, 1e-5, weight2, bias2, 1e-6)
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=2e-6)
 
 
