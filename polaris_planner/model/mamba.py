@@ -428,7 +428,7 @@ class MambaLayer(nn.Module):
         mixed = self.mixer(self.norm(x), valid, steps)
         if steps is None:
             return x + mixed
-        return x[torch.arange(x.shape[0], device=x.device), steps] + mixed
+        return _at_steps(x.transpose(0, 1), steps) + mixed
 
 
 class MambaEncoder(nn.Module):
@@ -461,7 +461,7 @@ class MambaEncoder(nn.Module):
         if valid is not None:
             x = x.masked_fill(~valid.to(torch.bool).unsqueeze(-1), 0.0)
         if steps is not None and not len(self.layers):
-            x = x[torch.arange(x.shape[0], device=x.device), steps]
+            x = _at_steps(x.transpose(0, 1), steps)
         for index, layer in enumerate(self.layers):
             x = layer(x, valid, steps if index == len(self.layers) - 1 else None)
         return self.norm_f(x)

@@ -201,7 +201,7 @@ class RelativeTransformer(nn.Module):
         return query
 
     def _embed_edges(self, edge_input: Tensor) -> Tensor:
-        """The edge MLP; at CPU inference its first product and GELU in one oneDNN call."""
+        """The edge MLP; at CPU inference its first product and GELU in one kernel pass (`inference_linear`)."""
         if fused_inference(edge_input) is None:
             return self.edge_embed(edge_input)
         first, last = self.edge_embed[0], self.edge_embed[2]
