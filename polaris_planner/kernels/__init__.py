@@ -1,14 +1,16 @@
 """Fused CPU kernels for inference, compiled on first use; the PyTorch code stays the reference.
 
-At the nuPlan size on 2 cores, a forward pass with PyTorch ops spends much of its time in row-wise
-LayerNorm / GELU chains and attention over the relative layers' pair tensors, and in Mamba, whose
-scan PyTorch runs as five small ops per time step. `cpu_kernels.cpp` does each chain in one pass (the
-scan with its state kept in cache, together with Mamba's convolution, gates and masks), and
-`inference_linear` sends the large products through oneDNN. They are used only where no gradient is
-recorded (`torch.no_grad` / `torch.inference_mode`, as in the planner and evaluation), on float32 CPU
-tensors; training and everything else take the PyTorch path, which the tests compare them against.
-Measured: 0.6-0.8 of the PyTorch path's time for a nuPlan-sized forward at batch 1, about half at batch 8
-and at the Argoverse 2 size, depending on the load of the shared machine (docs/network.md).
+At the nuPlan size on 2 cores, a forward pass with PyTorch ops spends most of its time on the relative
+layers' pair tensors (113 x 113 pairs x 128 channels per layer, streamed through memory by a product
+and then by each LayerNorm / GELU / attention step), on the PointNets' per-point tensors, and in Mamba,
+whose scan PyTorch runs as five small ops per time step. `cpu_kernels.cpp` computes the pair work
+query row by query row and the PointNets element by element, products included, so that each block is
+finished while it is in cache; it runs the scan with its state kept in cache, together with Mamba's
+convolution, gates and masks; and `inference_linear` sends the remaining products to oneDNN or, over
+a few rows, to the kernels' own loop. They are used only where no gradient is recorded
+(`torch.no_grad` / `torch.inference_mode`, as in the planner and evaluation), on float32 CPU tensors;
+training and everything else take the PyTorch path, which the tests compare them against. Measured
+speed: docs/network.md.
 
 The source is compiled by `torch.utils.cpp_extension` (a C++ compiler with OpenMP and `ninja`
 are needed: the `ninja` package is a dependency) for this machine's instruction set, once per
@@ -140,10 +142,12 @@ def _onednn_linear() -> Optional[Any]:
 # 6441 x 5 -> 128 with GELU, caches flushed, 0.95.
 ONEDNN_MIN_MACS = 8 * 2**20
 ONEDNN_MIN_OUTPUTS = 2**16
-# Inputs of at most this many features (the edge MLP's 5, a PointNet's 4) take the kernels' own
-# `narrow_linear`: measured, caches flushed, 0.6-0.7 of oneDNN's or F.linear's time for the edge MLP's
-# first layer with its GELU (6441 x 5 -> 128: 636 against 896 / 1037 us), on a par for a PointNet's.
-NARROW_MAX_IN = 16
+# Products over at most this many rows (the decoder's and refinements' mode queries) take the kernels'
+# `few_rows_linear`, which streams each weight row once instead of packing the weights as a GEMM library
+# does. Measured on this project's 2-core AMD machines (time ratio against F.linear, weights in cache /
+# after a large product has evicted them): 6 x 128 -> 512 0.64 / 0.61, 6 x 512 -> 128 0.48 / 0.58,
+# 6 x 128 -> 128 0.67 / 0.52, 12 x 128 -> 512 1.16 / 0.67, 33 x 128 -> 512 1.29 / 1.0.
+FEW_ROWS_MAX = 8
 
 
 def gelu(x: torch.Tensor) -> torch.Tensor:
@@ -153,19 +157,27 @@ def gelu(x: torch.Tensor) -> torch.Tensor:
     return torch.nn.functional.gelu(x) if kernels is None else kernels.gelu(x.contiguous())
 
 
+def linear(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """F.linear, through `inference_linear` at CPU inference."""
+    if fused_inference(x) is None:
+        return torch.nn.functional.linear(x, weight, bias)
+    return inference_linear(x, weight, bias)
+
+
 def inference_linear(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor] = None,
                      apply_gelu: bool = False) -> torch.Tensor:
-    """F.linear (then exact GELU when `apply_gelu`) for inference on CPU. Large products go through
-    oneDNN where available: it ran them 30 % faster than MKL's on this project's 2-core machines, the
-    bias is added inside the product instead of copied into the output first, and the GELU is applied
-    while the output is still in cache; products over a few input features run in the kernels' own
-    loop (`NARROW_MAX_IN`). Call it only where `fused_inference` allowed."""
+    """F.linear (then exact GELU when `apply_gelu`) for inference on CPU. Products over a few rows run in
+    the kernels' `few_rows_linear` (`FEW_ROWS_MAX`); large ones go through oneDNN where available: it ran
+    them 30 % faster than MKL's on this project's 2-core machines, the bias is added inside the product
+    instead of copied into the output first, and the GELU is applied while the output is still in
+    cache. Call it only where `fused_inference` allowed."""
     kernels = cpu_kernels()
-    if weight.shape[1] <= NARROW_MAX_IN and kernels is not None:
-        bias = weight.new_zeros(weight.shape[0]) if bias is None else bias.contiguous()
-        return kernels.narrow_linear(x.contiguous(), weight.contiguous(), bias, apply_gelu)
-    outputs = x.numel() // max(x.shape[-1], 1) * weight.shape[0]
-    large = x.numel() * weight.shape[0] >= ONEDNN_MIN_MACS or outputs >= ONEDNN_MIN_OUTPUTS
+    in_features, out_features = weight.shape[1], weight.shape[0]
+    rows = x.numel() // max(in_features, 1)
+    if kernels is not None and rows <= FEW_ROWS_MAX and in_features % 16 == 0 and out_features % 8 == 0:
+        bias = None if bias is None else bias.contiguous()
+        return kernels.few_rows_linear(x.contiguous(), weight.contiguous(), bias, apply_gelu)
+    large = x.numel() * out_features >= ONEDNN_MIN_MACS or rows * out_features >= ONEDNN_MIN_OUTPUTS
     op = _onednn_linear() if large else None
     if op is None:
         out = torch.nn.functional.linear(x, weight, bias)

@@ -1,10 +1,11 @@
-// Fused CPU kernels for inference (no autograd): Mamba's convolution and selective scan with their
-// gates, and the relative layers' row-wise LayerNorm / GELU chains and attention over pair memories.
-// Each replaces a sequence of PyTorch ops that would otherwise stream the same tensor through memory
-// several times (or, for the scan, issue five small ops per time step). Two more, a GELU and a product
-// over a few input features, replace single PyTorch ops whose set-up costs more than their arithmetic.
-// Compiled on first use by polaris_planner.kernels; the PyTorch implementations stay the reference and
-// the training path.
+// Fused CPU kernels for inference (no autograd). The relative layers' pair work, the edge MLP and the
+// map PointNets run through one register-tiled product (`row_product`) over blocks of rows small enough
+// to stay in cache, and apply their LayerNorm / GELU chains, attention and pooling to each block before
+// it leaves, so no pair-sized or point-sized temporary is ever written to memory. Mamba's convolution
+// and selective scan run with their gates (the scan would otherwise be five small PyTorch ops per time
+// step). A GELU and a product over a few rows replace single PyTorch ops whose set-up or weight packing
+// costs more than their arithmetic. Compiled on first use by polaris_planner.kernels; the PyTorch
+// implementations stay the reference and the training path.
 //
 // Built with -O3 -ffast-math -fopenmp and the host's instruction set: the inner loops over channels
 // are vectorised (exp and erf as branch-free polynomials, log1p through glibc's vector math library).
@@ -95,39 +96,6 @@ at::Tensor gelu_tensor(const at::Tensor& x) {
   return out;
 }
 
-// y = x W^T + b (then GELU when apply_gelu) for inputs of a few features (the edge MLP's 5, a PointNet's
-// 4): each output row is K multiply-add passes of the transposed weight's rows over the output channels.
-// A GEMM library's K-blocked kernels and set-up gain nothing at such K, and the GELU is applied while
-// the row is in cache. x [..., K]; weight [C, K]; bias [C] -> [..., C].
-at::Tensor narrow_linear(const at::Tensor& x, const at::Tensor& weight, const at::Tensor& bias, bool apply_gelu) {
-  for (auto [t, name] : {std::pair{x, "x"}, {weight, "weight"}, {bias, "bias"}}) check_float_cpu_contiguous(t, name);
-  TORCH_CHECK(x.dim() >= 1 && weight.dim() == 2 && weight.size(1) == x.size(-1),
-              "weight must be [out, in] with in = x.size(-1)");
-  const int64_t K = weight.size(1), C = weight.size(0), rows = K ? x.numel() / K : 0;
-  TORCH_CHECK(bias.numel() == C, "bias must have one value per output");
-  std::vector<int64_t> shape(x.sizes().begin(), x.sizes().end());
-  shape.back() = C;
-  at::Tensor out = at::empty(shape, x.options());
-  const at::Tensor transposed = weight.t().contiguous();  // [K, C]
-  const float *px = x.data_ptr<float>(), *pw = transposed.data_ptr<float>(), *pb = bias.data_ptr<float>();
-  float* po = out.data_ptr<float>();
-  at::parallel_for(0, rows, 256, [&](int64_t begin, int64_t end) {
-    for (int64_t row = begin; row < end; ++row) {
-      const float* xr = px + row * K;
-      float* o = po + row * C;
-      for (int64_t c = 0; c < C; ++c) o[c] = pb[c];
-      for (int64_t k = 0; k < K; ++k) {
-        const float xk = xr[k];
-        const float* wk = pw + k * C;
-        for (int64_t c = 0; c < C; ++c) o[c] += xk * wk[c];
-      }
-      if (apply_gelu)
-        for (int64_t c = 0; c < C; ++c) o[c] = gelu(o[c]);
-    }
-  });
-  return out;
-}
-
 // Mean and inverse standard deviation of one row (biased variance, two passes over values in cache).
 inline void row_moments(const float* v, int64_t n, float eps, float& mean, float& rstd) {
   float sum = 0.0f;
@@ -139,28 +107,6 @@ inline void row_moments(const float* v, int64_t n, float eps, float& mean, float
     sq += d * d;
   }
   rstd = 1.0f / std::sqrt(sq / static_cast<float>(n) + eps);
-}
-
-// Checks shared by the pair-memory kernels: x [Bt, R, N, D]; key_term [Bt, N, D] and query_term
-// [Bt, R, D], each optional; weight, bias [D].
-void check_memory_inputs(const at::Tensor& x, const std::optional<at::Tensor>& key_term,
-                         const std::optional<at::Tensor>& query_term, const at::Tensor& weight,
-                         const at::Tensor& bias) {
-  for (auto [t, name] : {std::pair{x, "x"}, {weight, "weight"}, {bias, "bias"}}) check_float_cpu_contiguous(t, name);
-  TORCH_CHECK(x.dim() == 4, "x must be [B, rows, keys, D]");
-  const int64_t Bt = x.size(0), R = x.size(1), N = x.size(2), D = x.size(3);
-  if (key_term) {
-    check_float_cpu_contiguous(*key_term, "key_term");
-    TORCH_CHECK(key_term->dim() == 3 && key_term->size(0) == Bt && key_term->size(1) == N && key_term->size(2) == D,
-                "key_term must be [B, keys, D]");
-  }
-  if (query_term) {
-    check_float_cpu_contiguous(*query_term, "query_term");
-    TORCH_CHECK(query_term->dim() == 3 && query_term->size(0) == Bt && query_term->size(1) == R &&
-                    query_term->size(2) == D,
-                "query_term must be [B, rows, D]");
-  }
-  TORCH_CHECK(weight.numel() == D && bias.numel() == D, "weight and bias must have D elements");
 }
 
 // v <- GELU(LayerNorm(v + kv + qv)) for one row of D values; kv, qv may be null.
@@ -175,59 +121,17 @@ inline void add_layer_norm_gelu_row(float* v, const float* kv, const float* qv, 
   for (int64_t c = 0; c < D; ++c) v[c] = gelu((v[c] - mean) * rstd * w[c] + b[c]);
 }
 
-// In place: x <- GELU(LayerNorm(x + key_term + query_term)), the relative layer's pair memory (and,
-// without the terms, a PointNet's LayerNorm + GELU). x [Bt, R, N, D]; key_term [Bt, N, D] or none;
-// query_term [Bt, R, D] or none; weight, bias [D].
-void add_layer_norm_gelu_(at::Tensor& x, const std::optional<at::Tensor>& key_term,
-                          const std::optional<at::Tensor>& query_term, const at::Tensor& weight,
-                          const at::Tensor& bias, double eps) {
-  check_memory_inputs(x, key_term, query_term, weight, bias);
-  const int64_t Bt = x.size(0), R = x.size(1), N = x.size(2), D = x.size(3);
-  float* px = x.data_ptr<float>();
-  const float* pk = key_term ? key_term->data_ptr<float>() : nullptr;
-  const float* pq = query_term ? query_term->data_ptr<float>() : nullptr;
-  const float *pw = weight.data_ptr<float>(), *pb = bias.data_ptr<float>();
-  const float e = static_cast<float>(eps);
-  at::parallel_for(0, Bt * R * N, 64, [&](int64_t begin, int64_t end) {
-    for (int64_t row = begin; row < end; ++row) {
-      const int64_t n = row % N, r = (row / N) % R, b = row / (N * R);
-      add_layer_norm_gelu_row(px + row * D, pk ? pk + (b * N + n) * D : nullptr, pq ? pq + (b * R + r) * D : nullptr,
-                              pw, pb, D, e);
-    }
-  });
-}
-
-// In place: x <- LayerNorm_2(residual + GELU(LayerNorm_1(x + bias))), the residual edge update, with x the
-// bias-free product of the edge projection (adding its bias here saves the pass that addmm spends copying
-// it). Writing over x, which this pass reads anyway, instead of a fresh tensor spares the memory traffic
-// of bringing a new 3 MB block into cache. x, residual [..., D]; bias and the norms' parameters [D].
-void bias_layer_norm_gelu_residual_layer_norm_(at::Tensor& x, const at::Tensor& bias, const at::Tensor& residual,
-                                               const at::Tensor& weight1, const at::Tensor& bias1, double eps1,
-                                               const at::Tensor& weight2, const at::Tensor& bias2, double eps2) {
-  for (auto [t, name] : {std::pair{x, "x"}, {bias, "bias"}, {residual, "residual"}, {weight1, "weight1"},
-                         {bias1, "bias1"}, {weight2, "weight2"}, {bias2, "bias2"}})
-    check_float_cpu_contiguous(t, name);
-  TORCH_CHECK(x.sizes() == residual.sizes() && x.dim() >= 1, "x and residual must have the same shape");
-  const int64_t D = x.size(-1), rows = x.numel() / std::max<int64_t>(D, 1);
-  for (const at::Tensor& p : {bias, weight1, bias1, weight2, bias2})
-    TORCH_CHECK(p.numel() == D, "bias and norm parameters must have D elements");
-  float* px = x.data_ptr<float>();
-  const float *pbias = bias.data_ptr<float>(), *pr = residual.data_ptr<float>();
-  const float *w1 = weight1.data_ptr<float>(), *b1 = bias1.data_ptr<float>();
-  const float *w2 = weight2.data_ptr<float>(), *b2 = bias2.data_ptr<float>();
-  const float e1 = static_cast<float>(eps1), e2 = static_cast<float>(eps2);
-  at::parallel_for(0, rows, 64, [&](int64_t begin, int64_t end) {
-    for (int64_t row = begin; row < end; ++row) {
-      float* o = px + row * D;
-      const float* res = pr + row * D;
-      for (int64_t c = 0; c < D; ++c) o[c] += pbias[c];
-      float mean, rstd;
-      row_moments(o, D, e1, mean, rstd);
-      for (int64_t c = 0; c < D; ++c) o[c] = res[c] + gelu((o[c] - mean) * rstd * w1[c] + b1[c]);
-      row_moments(o, D, e2, mean, rstd);
-      for (int64_t c = 0; c < D; ++c) o[c] = (o[c] - mean) * rstd * w2[c] + b2[c];
-    }
-  });
+// out <- LayerNorm_2(residual + GELU(LayerNorm_1(x + bias))) for one row of D values, the residual edge
+// update; x is overwritten, and out may be x or residual (each is read in full before out is written).
+inline void edge_update_row(float* x, const float* bias, const float* residual, const float* w1, const float* b1,
+                            float e1, const float* w2, const float* b2, float e2, int64_t D, float* out) {
+  if (bias)
+    for (int64_t c = 0; c < D; ++c) x[c] += bias[c];
+  float mean, rstd;
+  row_moments(x, D, e1, mean, rstd);
+  for (int64_t c = 0; c < D; ++c) x[c] = residual[c] + gelu((x[c] - mean) * rstd * w1[c] + b1[c]);
+  row_moments(x, D, e2, mean, rstd);
+  for (int64_t c = 0; c < D; ++c) out[c] = (x[c] - mean) * rstd * w2[c] + b2[c];
 }
 
 // Attention of one query row over its own pair memories, with the key projection already folded into
@@ -366,46 +270,324 @@ inline void attend_row_8_heads(const float* mem, const float* q, const bool* val
   }
 }
 
-// The relative layer's pair memories and the attention over them, row by row so that each query
-// row's memories are still in cache when its attention reads them: in place
-// x <- GELU(LayerNorm(x + key_term + query_term)) (kept: the edge update needs it), and
-// (context [Bt, R, H, D], weight_sum [Bt, R, H, 1]) of the attention of q_mem [Bt, R, H, D] over
-// them. x [Bt, R, N, D]; key_term [Bt, N, D]; query_term [Bt, R, D]; key_valid [Bt, N] bool.
-std::tuple<at::Tensor, at::Tensor> pair_memory_attention_(at::Tensor& x, const at::Tensor& key_term,
-                                                          const at::Tensor& query_term, const at::Tensor& weight,
-                                                          const at::Tensor& bias, double eps, const at::Tensor& q_mem,
-                                                          const at::Tensor& key_valid) {
-  check_memory_inputs(x, key_term, query_term, weight, bias);
-  check_float_cpu_contiguous(q_mem, "q_mem");
-  const int64_t Bt = x.size(0), R = x.size(1), N = x.size(2), D = x.size(3);
+// Register-tiled product for the relative layers' per-row pair projections: C [M, n] = A [M, K] B [K, n],
+// with B the transposed weight (row-major, n contiguous). Each tile keeps kTileRows x kTileVectors
+// vectors of C in registers over the whole K loop (one B load serves kTileRows rows; one broadcast of A
+// serves kTileVectors vectors), so a query row's 113 x 128 products run from L1/L2 at several times the
+// throughput that a library call per row would reach with its set-up, and nothing leaves the cache.
+#if defined(__AVX512F__)
+constexpr int kTileRows = 6, kTileVectors = 4;  // 24 of the 32 vector registers hold C
+#else
+constexpr int kTileRows = 3, kTileVectors = 2;  // 16-lane vectors are two registers each on AVX2 / NEON
+#endif
+
+template <int R, int V>
+inline void product_tile(const float* a, int64_t lda, const float* b, int64_t ldb, int64_t K, const float* bias,
+                         float* c, int64_t ldc) {
+  lanes_t acc[R][V];
+#pragma GCC unroll 8
+  for (int r = 0; r < R; ++r)
+#pragma GCC unroll 8
+    for (int v = 0; v < V; ++v) acc[r][v] = bias ? load_lanes(bias + v * kLanes) : lanes_t{};
+  for (int64_t k = 0; k < K; ++k) {
+    lanes_t bv[V];
+#pragma GCC unroll 8
+    for (int v = 0; v < V; ++v) bv[v] = load_lanes(b + k * ldb + v * kLanes);
+#pragma GCC unroll 8
+    for (int r = 0; r < R; ++r) {
+      const float ar = a[r * lda + k];
+#pragma GCC unroll 8
+      for (int v = 0; v < V; ++v) acc[r][v] += ar * bv[v];
+    }
+  }
+#pragma GCC unroll 8
+  for (int r = 0; r < R; ++r)
+#pragma GCC unroll 8
+    for (int v = 0; v < V; ++v) *reinterpret_cast<lanes_t*>(c + r * ldc + v * kLanes) = acc[r][v];
+}
+
+// The last rows % kTileRows rows of a block, as one tile of exactly that many rows.
+template <int V, int R = kTileRows - 1>
+inline void product_tail(int64_t rows, const float* a, int64_t lda, const float* b, int64_t ldb, int64_t K,
+                         const float* bias, float* c, int64_t ldc) {
+  if constexpr (R > 0) {
+    if (rows == R)
+      product_tile<R, V>(a, lda, b, ldb, K, bias, c, ldc);
+    else
+      product_tail<V, R - 1>(rows, a, lda, b, ldb, K, bias, c, ldc);
+  }
+}
+
+// Rows [0, rows) of C's V-vector column panel at `col`.
+template <int V>
+inline void product_panel(const float* a, int64_t rows, int64_t K, const float* b, int64_t n, const float* bias,
+                          int64_t col, float* c) {
+  const float* panel_bias = bias ? bias + col : nullptr;
+  int64_t m = 0;
+  for (; m + kTileRows <= rows; m += kTileRows)
+    product_tile<kTileRows, V>(a + m * K, K, b + col, n, K, panel_bias, c + m * n + col, n);
+  product_tail<V>(rows - m, a + m * K, K, b + col, n, K, panel_bias, c + m * n + col, n);
+}
+
+// C [M, n] = A [M, K] B [K, n] (+ bias [n] when given), B the transposed weight: blocks of kBlockRows
+// rows, so that a block of A stays in L1 while every column panel (kTileVectors vectors, then single
+// vectors, then a scalar tail) passes over it, with all of B in L2.
+constexpr int64_t kBlockRows = 8 * kTileRows;
+
+void row_product(const float* a, int64_t M, int64_t K, const float* b, int64_t n, const float* bias, float* c) {
+  for (int64_t m0 = 0; m0 < M; m0 += kBlockRows) {
+    const int64_t rows = std::min(kBlockRows, M - m0);
+    const float* block = a + m0 * K;
+    float* out = c + m0 * n;
+    int64_t col = 0;
+    for (; col + kTileVectors * kLanes <= n; col += kTileVectors * kLanes)
+      product_panel<kTileVectors>(block, rows, K, b, n, bias, col, out);
+    for (; col + kLanes <= n; col += kLanes) product_panel<1>(block, rows, K, b, n, bias, col, out);
+    for (; col < n; ++col)
+      for (int64_t m = 0; m < rows; ++m) {
+        float sum = bias ? bias[col] : 0.0f;
+        for (int64_t k = 0; k < K; ++k) sum += block[m * K + k] * b[k * n + col];
+        out[m * n + col] = sum;
+      }
+  }
+}
+
+// y = W_2 GELU(W_1 x + b_1) + b_2, the network's two-layer MLP, for many rows (the edge embedding of
+// every token pair): per block of kBlockRows rows, both products by `row_product` with the hidden
+// block kept in L1 (it never exists as a tensor). x [..., K]; weight1 [H, K]; weight2 [n, H]; biases
+// [H], [n] -> [..., n].
+at::Tensor mlp_gelu(const at::Tensor& x, const at::Tensor& weight1, const at::Tensor& bias1, const at::Tensor& weight2,
+                    const at::Tensor& bias2) {
+  for (auto [t, name] : {std::pair{x, "x"}, {weight1, "weight1"}, {bias1, "bias1"}, {weight2, "weight2"},
+                         {bias2, "bias2"}})
+    check_float_cpu_contiguous(t, name);
+  TORCH_CHECK(x.dim() >= 1 && weight1.dim() == 2 && weight1.size(1) == x.size(-1) && weight2.dim() == 2 &&
+                  weight2.size(1) == weight1.size(0),
+              "weights must be [H, in] and [out, H] with in = x.size(-1)");
+  const int64_t K = weight1.size(1), H = weight1.size(0), n = weight2.size(0), M = K ? x.numel() / K : 0;
+  TORCH_CHECK(bias1.numel() == H && bias2.numel() == n, "biases must have one value per output");
+  std::vector<int64_t> shape(x.sizes().begin(), x.sizes().end());
+  shape.back() = n;
+  at::Tensor out = at::empty(shape, x.options());
+  const at::Tensor first = weight1.t().contiguous(), second = weight2.t().contiguous();  // [K, H], [H, n]
+  const float *px = x.data_ptr<float>(), *pw1 = first.data_ptr<float>(), *pw2 = second.data_ptr<float>();
+  const float *pb1 = bias1.data_ptr<float>(), *pb2 = bias2.data_ptr<float>();
+  float* po = out.data_ptr<float>();
+  const int64_t blocks = (M + kBlockRows - 1) / kBlockRows;
+  at::parallel_for(0, blocks, 1, [&](int64_t begin, int64_t end) {
+    std::vector<float> hidden(kBlockRows * H);
+    for (int64_t block = begin; block < end; ++block) {
+      const int64_t first_row = block * kBlockRows, rows = std::min(kBlockRows, M - first_row);
+      row_product(px + first_row * K, rows, K, pw1, H, pb1, hidden.data());
+      for (int64_t i = 0; i < rows * H; ++i) hidden[i] = gelu(hidden[i]);
+      row_product(hidden.data(), rows, H, pw2, n, pb2, po + first_row * n);
+    }
+  });
+  return out;
+}
+
+// A PointNet over map elements, element by element with every intermediate in cache (see
+// map_encoder.PointNet._pool_fused for the algebra): g = GELU(LN_1(W_in p + b_in)) per point;
+// [h, t] = W_stack g + b_stack, h the first MLP's output and t the second MLP's per-point term; the
+// element term W_pool max_p(h) + b_element; out = max_p(W_out GELU(LN_2(t + element term)) + b_out).
+// points [E, P, C] (invalid points already filled with valid ones); w_in [H1, C]; w_stack [2 H2, H1];
+// w_pool [H2, H2]; w_out [n, H2]; biases and norm parameters to match -> [E, n].
+at::Tensor pointnet_pool(const at::Tensor& points, const at::Tensor& w_in, const at::Tensor& b_in,
+                         const at::Tensor& norm1_weight, const at::Tensor& norm1_bias, double eps1,
+                         const at::Tensor& w_stack, const at::Tensor& b_stack, const at::Tensor& w_pool,
+                         const at::Tensor& b_element, const at::Tensor& norm2_weight, const at::Tensor& norm2_bias,
+                         double eps2, const at::Tensor& w_out, const at::Tensor& b_out) {
+  for (auto [t, name] : {std::pair{points, "points"}, {w_in, "w_in"}, {b_in, "b_in"}, {norm1_weight, "norm1_weight"},
+                         {norm1_bias, "norm1_bias"}, {w_stack, "w_stack"}, {b_stack, "b_stack"}, {w_pool, "w_pool"},
+                         {b_element, "b_element"}, {norm2_weight, "norm2_weight"}, {norm2_bias, "norm2_bias"},
+                         {w_out, "w_out"}, {b_out, "b_out"}})
+    check_float_cpu_contiguous(t, name);
+  TORCH_CHECK(points.dim() == 3, "points must be [E, P, C]");
+  const int64_t E = points.size(0), P = points.size(1), C = points.size(2);
+  TORCH_CHECK(w_in.dim() == 2 && w_in.size(1) == C, "w_in must be [H1, C]");
+  const int64_t H1 = w_in.size(0);
+  TORCH_CHECK(w_stack.dim() == 2 && w_stack.size(1) == H1 && w_stack.size(0) % 2 == 0, "w_stack must be [2 H2, H1]");
+  const int64_t H2 = w_stack.size(0) / 2;
+  TORCH_CHECK(w_pool.dim() == 2 && w_pool.size(0) == H2 && w_pool.size(1) == H2, "w_pool must be [H2, H2]");
+  TORCH_CHECK(w_out.dim() == 2 && w_out.size(1) == H2, "w_out must be [n, H2]");
+  const int64_t n = w_out.size(0);
+  TORCH_CHECK(b_in.numel() == H1 && norm1_weight.numel() == H1 && norm1_bias.numel() == H1 &&
+                  b_stack.numel() == 2 * H2 && b_element.numel() == H2 && norm2_weight.numel() == H2 &&
+                  norm2_bias.numel() == H2 && b_out.numel() == n,
+              "biases and norm parameters must match their layers");
+  at::Tensor out = at::empty({E, n}, points.options());
+  const at::Tensor t_in = w_in.t().contiguous(), t_stack = w_stack.t().contiguous();  // [C, H1], [H1, 2 H2]
+  const at::Tensor t_pool = w_pool.t().contiguous(), t_out = w_out.t().contiguous();  // [H2, H2], [H2, n]
+  const float *pp = points.data_ptr<float>(), *pin = t_in.data_ptr<float>(), *pstack = t_stack.data_ptr<float>();
+  const float *ppool = t_pool.data_ptr<float>(), *pout = t_out.data_ptr<float>();
+  const float *bin = b_in.data_ptr<float>(), *bstack = b_stack.data_ptr<float>(), *belem = b_element.data_ptr<float>();
+  const float *bout = b_out.data_ptr<float>(), *w1 = norm1_weight.data_ptr<float>(), *b1 = norm1_bias.data_ptr<float>();
+  const float *w2 = norm2_weight.data_ptr<float>(), *b2 = norm2_bias.data_ptr<float>();
+  const float e1 = static_cast<float>(eps1), e2 = static_cast<float>(eps2);
+  float* po = out.data_ptr<float>();
+  at::parallel_for(0, E, 1, [&](int64_t begin, int64_t end) {
+    std::vector<float> g(P * H1), ht(P * 2 * H2), pooled(H2), element(H2), y(P * n);
+    for (int64_t el = begin; el < end; ++el) {
+      row_product(pp + el * P * C, P, C, pin, H1, bin, g.data());
+      for (int64_t p = 0; p < P; ++p) add_layer_norm_gelu_row(g.data() + p * H1, nullptr, nullptr, w1, b1, H1, e1);
+      row_product(g.data(), P, H1, pstack, 2 * H2, bstack, ht.data());
+      std::copy(ht.begin(), ht.begin() + H2, pooled.begin());
+      for (int64_t p = 1; p < P; ++p)
+        for (int64_t c = 0; c < H2; ++c) pooled[c] = std::max(pooled[c], ht[p * 2 * H2 + c]);
+      row_product(pooled.data(), 1, H2, ppool, H2, belem, element.data());
+      for (int64_t p = 0; p < P; ++p)
+        add_layer_norm_gelu_row(ht.data() + p * 2 * H2 + H2, element.data(), nullptr, w2, b2, H2, e2);
+      // the per-point terms as rows of stride 2 H2: gather them for the output product
+      for (int64_t p = 0; p < P; ++p)
+        std::copy(ht.begin() + p * 2 * H2 + H2, ht.begin() + (p + 1) * 2 * H2, ht.begin() + p * H2);
+      row_product(ht.data(), P, H2, pout, n, bout, y.data());
+      float* o = po + el * n;
+      std::copy(y.begin(), y.begin() + n, o);
+      for (int64_t p = 1; p < P; ++p)
+        for (int64_t c = 0; c < n; ++c) o[c] = std::max(o[c], y[p * n + c]);
+    }
+  });
+  return out;
+}
+
+// y = x W^T + b (then GELU when apply_gelu) for a few rows (the decoder's mode queries, a row block of
+// tokens): each output is a dot product of an input row with a weight row, eight weight rows at a time
+// (`head_scores`, two input rows per pass), so every weight row streams from memory once, in order,
+// and is then read from L1 for the remaining rows. The products over few rows are bound by reading the
+// weights, which a GEMM library first copies into its own packed layout. x [..., K]; weight [n, K]
+// with K a multiple of 16 and n of 8; bias [n] or none -> [..., n].
+at::Tensor few_rows_linear(const at::Tensor& x, const at::Tensor& weight, const std::optional<at::Tensor>& bias,
+                           bool apply_gelu) {
+  for (auto [t, name] : {std::pair{x, "x"}, {weight, "weight"}}) check_float_cpu_contiguous(t, name);
+  TORCH_CHECK(x.dim() >= 1 && weight.dim() == 2 && weight.size(1) == x.size(-1),
+              "weight must be [out, in] with in = x.size(-1)");
+  const int64_t K = weight.size(1), n = weight.size(0), M = K ? x.numel() / K : 0;
+  TORCH_CHECK(K % kLanes == 0 && n % kHeads == 0, "few_rows_linear needs in % 16 == 0 and out % 8 == 0");
+  if (bias) {
+    check_float_cpu_contiguous(*bias, "bias");
+    TORCH_CHECK(bias->numel() == n, "bias must have one value per output");
+  }
+  std::vector<int64_t> shape(x.sizes().begin(), x.sizes().end());
+  shape.back() = n;
+  at::Tensor out = at::empty(shape, x.options());
+  const float *px = x.data_ptr<float>(), *pw = weight.data_ptr<float>();
+  const float* pb = bias ? bias->data_ptr<float>() : nullptr;
+  float* po = out.data_ptr<float>();
+  // Thread only when each thread streams at least 64 KB of weights: waking a worker costs more below.
+  const int64_t grain = std::max<int64_t>(1, (64 * 1024 / 4) / (kHeads * K));
+  at::parallel_for(0, n / kHeads, grain, [&](int64_t begin, int64_t end) {
+    for (int64_t g = begin; g < end; ++g) {
+      const float* w = pw + g * kHeads * K;
+      for (int64_t m = 0; m < M; m += 2) {
+        const int64_t second = m + 1 < M ? m + 1 : m;
+        heads_t s0, s1;
+        head_scores(w, px + m * K, px + second * K, K, s0, s1);
+        for (int h = 0; h < kHeads; ++h) {
+          const int64_t col = g * kHeads + h;
+          float v0 = s0[h] + (pb ? pb[col] : 0.0f), v1 = s1[h] + (pb ? pb[col] : 0.0f);
+          if (apply_gelu) {
+            v0 = gelu(v0);
+            v1 = gelu(v1);
+          }
+          po[m * n + col] = v0;
+          po[second * n + col] = v1;
+        }
+      }
+    }
+  });
+  return out;
+}
+
+// One relative layer's pair work, query row by query row, so that nothing of pair size leaves the cache
+// except the edges themselves: for row i, the memories m_ij = GELU(LayerNorm(W_e e_ij + key_term_j +
+// query_term_i)) (W_e e_ij by `row_product` into a per-thread buffer), the attention of q_mem_i over them
+// (context, weight sums), and when updating, e_ij <- LayerNorm_2(e_ij + GELU(LayerNorm_1(W_u m_ij + b_u)))
+// written over the edges in place. edge [Bt, R, N, E]; memory_weight_t [E, D] (W_e transposed);
+// key_term [Bt, N, D]; query_term [Bt, R, D] (with W_e's bias); q_mem [Bt, R, H, D]; key_valid [Bt, N];
+// update_weight_t [D, E] (W_u transposed) and update_bias [E], or none; the norms' parameters [D] / [E].
+std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
+    at::Tensor& edge, const at::Tensor& memory_weight_t, const at::Tensor& key_term, const at::Tensor& query_term,
+    const at::Tensor& memory_norm_weight, const at::Tensor& memory_norm_bias, double memory_eps,
+    const at::Tensor& q_mem, const at::Tensor& key_valid, const std::optional<at::Tensor>& update_weight_t,
+    const std::optional<at::Tensor>& update_bias, const std::optional<at::Tensor>& update_norm_weight,
+    const std::optional<at::Tensor>& update_norm_bias, double update_eps,
+    const std::optional<at::Tensor>& edge_norm_weight, const std::optional<at::Tensor>& edge_norm_bias,
+    double edge_eps) {
+  for (auto [t, name] : {std::pair{edge, "edge"}, {memory_weight_t, "memory_weight_t"}, {q_mem, "q_mem"}})
+    check_float_cpu_contiguous(t, name);
+  TORCH_CHECK(edge.dim() == 4, "edge must be [B, rows, keys, E]");
+  const int64_t Bt = edge.size(0), R = edge.size(1), N = edge.size(2), E = edge.size(3);
+  TORCH_CHECK(memory_weight_t.dim() == 2 && memory_weight_t.size(0) == E, "memory_weight_t must be [E, D]");
+  const int64_t D = memory_weight_t.size(1);
+  for (auto [t, name] : {std::pair{key_term, "key_term"}, {query_term, "query_term"},
+                         {memory_norm_weight, "memory_norm_weight"}, {memory_norm_bias, "memory_norm_bias"}})
+    check_float_cpu_contiguous(t, name);
+  TORCH_CHECK(key_term.dim() == 3 && key_term.size(0) == Bt && key_term.size(1) == N && key_term.size(2) == D,
+              "key_term must be [B, keys, D]");
+  TORCH_CHECK(query_term.dim() == 3 && query_term.size(0) == Bt && query_term.size(1) == R &&
+                  query_term.size(2) == D,
+              "query_term must be [B, rows, D]");
+  TORCH_CHECK(memory_norm_weight.numel() == D && memory_norm_bias.numel() == D,
+              "the memory norm's parameters must have D elements");
   TORCH_CHECK(q_mem.dim() == 4 && q_mem.size(0) == Bt && q_mem.size(1) == R && q_mem.size(3) == D,
               "q_mem must be [B, rows, heads, D]");
   const int64_t H = q_mem.size(2);
   check_bool_mask(key_valid, Bt, N, "key_valid must be a contiguous bool [B, keys] CPU tensor");
-  at::Tensor context = at::empty({Bt, R, H, D}, x.options());
-  at::Tensor weight_sum = at::empty({Bt, R, H, 1}, x.options());
-  float* px = x.data_ptr<float>();
-  const float *pk = key_term.data_ptr<float>(), *pq = query_term.data_ptr<float>();
-  const float *pw = weight.data_ptr<float>(), *pb = bias.data_ptr<float>(), *pqm = q_mem.data_ptr<float>();
+  const bool update = update_weight_t.has_value();
+  const int present = update_bias.has_value() + update_norm_weight.has_value() + update_norm_bias.has_value() +
+                      edge_norm_weight.has_value() + edge_norm_bias.has_value();
+  TORCH_CHECK(present == (update ? 5 : 0), "the edge update needs all of its weight, bias and norm parameters");
+  const float *pu = nullptr, *pub = nullptr, *pw1 = nullptr, *pb1 = nullptr, *pw2 = nullptr, *pb2 = nullptr;
+  if (update) {
+    check_float_cpu_contiguous(*update_weight_t, "update_weight_t");
+    TORCH_CHECK(update_weight_t->dim() == 2 && update_weight_t->size(0) == D && update_weight_t->size(1) == E,
+                "update_weight_t must be [D, E]");
+    for (auto [t, name] : {std::pair{*update_bias, "update_bias"}, {*update_norm_weight, "update_norm_weight"},
+                           {*update_norm_bias, "update_norm_bias"}, {*edge_norm_weight, "edge_norm_weight"},
+                           {*edge_norm_bias, "edge_norm_bias"}}) {
+      check_float_cpu_contiguous(t, name);
+      TORCH_CHECK(t.numel() == E, name, " must have E elements");
+    }
+    pu = update_weight_t->data_ptr<float>();
+    pub = update_bias->data_ptr<float>();
+    pw1 = update_norm_weight->data_ptr<float>();
+    pb1 = update_norm_bias->data_ptr<float>();
+    pw2 = edge_norm_weight->data_ptr<float>();
+    pb2 = edge_norm_bias->data_ptr<float>();
+  }
+  at::Tensor context = at::empty({Bt, R, H, D}, edge.options());
+  at::Tensor weight_sum = at::empty({Bt, R, H, 1}, edge.options());
+  float* pe = edge.data_ptr<float>();
+  const float *pm = memory_weight_t.data_ptr<float>(), *pk = key_term.data_ptr<float>();
+  const float *pq = query_term.data_ptr<float>(), *pqm = q_mem.data_ptr<float>();
+  const float *pnw = memory_norm_weight.data_ptr<float>(), *pnb = memory_norm_bias.data_ptr<float>();
   const bool* pv = key_valid.data_ptr<bool>();
   float *pc = context.data_ptr<float>(), *ps = weight_sum.data_ptr<float>();
-  const float e = static_cast<float>(eps);
+  const float e0 = static_cast<float>(memory_eps), e1 = static_cast<float>(update_eps),
+              e2 = static_cast<float>(edge_eps);
   const bool eight_heads = H == kHeads && D % kContextChannels == 0;
-  at::parallel_for(0, Bt * R, 4, [&](int64_t begin, int64_t end) {
+  at::parallel_for(0, Bt * R, 1, [&](int64_t begin, int64_t end) {
+    std::vector<float> memory(N * D), updated(update ? N * E : 0);
     std::vector<float> scratch(eight_heads ? 0 : N * H + 2 * H);
     std::vector<heads_t> head_weights(eight_heads ? N : 0);
     std::vector<int64_t> keys(eight_heads ? N : 0);
     for (int64_t row = begin; row < end; ++row) {
       const int64_t b = row / R;
-      float* mem = px + row * N * D;
+      float* edges = pe + row * N * E;
+      float* mem = memory.data();
+      row_product(edges, N, E, pm, D, nullptr, mem);
       for (int64_t n = 0; n < N; ++n)
-        add_layer_norm_gelu_row(mem + n * D, pk + (b * N + n) * D, pq + row * D, pw, pb, D, e);
+        add_layer_norm_gelu_row(mem + n * D, pk + (b * N + n) * D, pq + row * D, pnw, pnb, D, e0);
       if (eight_heads)
         attend_row_8_heads(mem, pqm + row * H * D, pv + b * N, N, D, head_weights.data(), keys.data(),
                            pc + row * H * D, ps + row * H);
       else
         attend_row(mem, pqm + row * H * D, pv + b * N, N, D, H, scratch.data(), scratch.data() + N * H,
                    scratch.data() + N * H + H, pc + row * H * D, ps + row * H);
+      if (!update) continue;
+      row_product(mem, N, D, pu, E, pub, updated.data());
+      for (int64_t n = 0; n < N; ++n)
+        edge_update_row(updated.data() + n * E, nullptr, edges + n * E, pw1, pb1, e1, pw2, pb2, e2, E, edges + n * E);
     }
   });
   return {context, weight_sum};
@@ -528,19 +710,20 @@ at::Tensor mamba_scan_gate(const at::Tensor& u, const at::Tensor& dt, const at::
 }  // namespace
 
 TORCH_LIBRARY(polaris_cpu, m) {
-  m.def("add_layer_norm_gelu_(Tensor(a!) x, Tensor? key_term, Tensor? query_term, Tensor weight, Tensor bias, float eps) "
-        "-> ()",
-        &add_layer_norm_gelu_);
-  m.def("bias_layer_norm_gelu_residual_layer_norm_(Tensor(a!) x, Tensor bias, Tensor residual, Tensor weight1, "
-        "Tensor bias1, float eps1, Tensor weight2, Tensor bias2, float eps2) -> ()",
-        &bias_layer_norm_gelu_residual_layer_norm_);
   m.def("gelu(Tensor x) -> Tensor", &gelu_tensor);
-  m.def("narrow_linear(Tensor x, Tensor weight, Tensor bias, bool apply_gelu) -> Tensor", &narrow_linear);
+  m.def("few_rows_linear(Tensor x, Tensor weight, Tensor? bias, bool apply_gelu) -> Tensor", &few_rows_linear);
+  m.def("mlp_gelu(Tensor x, Tensor weight1, Tensor bias1, Tensor weight2, Tensor bias2) -> Tensor", &mlp_gelu);
+  m.def("pointnet_pool(Tensor points, Tensor w_in, Tensor b_in, Tensor norm1_weight, Tensor norm1_bias, float eps1, "
+        "Tensor w_stack, Tensor b_stack, Tensor w_pool, Tensor b_element, Tensor norm2_weight, Tensor norm2_bias, "
+        "float eps2, Tensor w_out, Tensor b_out) -> Tensor",
+        &pointnet_pool);
   m.def("mamba_conv_silu(Tensor xz, Tensor weight, Tensor bias, Tensor valid) -> Tensor", &mamba_conv_silu);
   m.def("mamba_scan_gate(Tensor u, Tensor dt, Tensor A, Tensor x_dbl, int bc_offset, Tensor D, Tensor xz, Tensor valid) "
         "-> Tensor",
         &mamba_scan_gate);
-  m.def("pair_memory_attention_(Tensor(a!) x, Tensor key_term, Tensor query_term, Tensor weight, Tensor bias, "
-        "float eps, Tensor q_mem, Tensor key_valid) -> (Tensor, Tensor)",
-        &pair_memory_attention_);
+  m.def("relative_layer_rows_(Tensor(a!) edge, Tensor memory_weight_t, Tensor key_term, Tensor query_term, "
+        "Tensor memory_norm_weight, Tensor memory_norm_bias, float memory_eps, Tensor q_mem, Tensor key_valid, "
+        "Tensor? update_weight_t, Tensor? update_bias, Tensor? update_norm_weight, Tensor? update_norm_bias, "
+        "float update_eps, Tensor? edge_norm_weight, Tensor? edge_norm_bias, float edge_eps) -> (Tensor, Tensor)",
+        &relative_layer_rows_);
 }

@@ -8,7 +8,7 @@ import torch
 import torch.nn as nn
 from torch import Tensor
 
-from polaris_planner.kernels import gelu
+from polaris_planner.kernels import gelu, linear
 
 
 class GELU(nn.GELU):
@@ -18,9 +18,16 @@ class GELU(nn.GELU):
         return gelu(x) if self.approximate == "none" else super().forward(x)
 
 
+class Linear(nn.Linear):
+    """nn.Linear (same parameters) that runs the kernels' products at CPU inference (`kernels.linear`)."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return linear(x, self.weight, self.bias)
+
+
 def mlp(in_dim: int, hidden_dim: int, out_dim: int) -> nn.Sequential:
     """Linear -> GELU -> Linear: the network's standard two-layer embedding / head."""
-    return nn.Sequential(nn.Linear(in_dim, hidden_dim), GELU(), nn.Linear(hidden_dim, out_dim))
+    return nn.Sequential(Linear(in_dim, hidden_dim), GELU(), Linear(hidden_dim, out_dim))
 
 
 class DropPath(nn.Module):
@@ -43,9 +50,9 @@ class FeedForward(nn.Module):
 
     def __init__(self, dim: int, hidden_dim: int, dropout: float) -> None:
         super().__init__()
-        self.fc1 = nn.Linear(dim, hidden_dim)
+        self.fc1 = Linear(dim, hidden_dim)
         self.act = GELU()
-        self.fc2 = nn.Linear(hidden_dim, dim)
+        self.fc2 = Linear(hidden_dim, dim)
         self.drop = nn.Dropout(dropout)
 
     def forward(self, x: Tensor) -> Tensor:

@@ -9,7 +9,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-from polaris_planner.kernels import fused_inference, inference_linear
+from polaris_planner.kernels import fused_inference
 from polaris_planner.model.blocks import mlp
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.inputs import map_point_dim
@@ -52,24 +52,22 @@ class PointNet(nn.Module):
         return torch.where(valid.any(dim=1, keepdim=True), out, 0.0)
 
     def _pool_fused(self, kernels: Any, points: Tensor) -> Tensor:
-        """The two MLPs and pools of `forward` for CPU inference: oneDNN products, each LayerNorm +
-        GELU (with the pooled term added first) in one kernel pass, and the first MLP's output layer
-        folded into the second's per-point product, which is linear in it: with g the hidden point
-        features, h = W_o g + b_o and W_p h = (W_p W_o) g + W_p b_o, so one product of g with
-        [W_o; W_p W_o] gives both (a quarter fewer multiply-adds per point)."""
+        """The two MLPs and pools of `forward` for CPU inference, element by element in one kernel pass
+        (`pointnet_pool`: no per-point tensor is materialised), with the first MLP's output layer folded
+        into the second's per-point product, which is linear in it: with g the hidden point features,
+        h = W_o g + b_o and W_p h = (W_p W_o) g + W_p b_o, so one product of g with [W_o; W_p W_o] gives
+        both (a quarter fewer multiply-adds per point)."""
         first_in, first_norm, _, first_out = self.first
         fuse, norm, _, out = self.second
-        g = inference_linear(points, first_in.weight, first_in.bias)
-        kernels.add_layer_norm_gelu_(g[None], None, None, first_norm.weight, first_norm.bias, first_norm.eps)
         w_point, w_pooled = fuse.weight[:, : self.pool_dim], fuse.weight[:, self.pool_dim :]
         stacked_weight = torch.cat([first_out.weight, w_point @ first_out.weight])
         stacked_bias = torch.cat([first_out.bias, torch.zeros_like(first_out.bias)])
-        h, point_term = inference_linear(g, stacked_weight, stacked_bias).split(self.pool_dim, dim=-1)
-        pooled = h.amax(dim=1)
-        element_term = F.linear(pooled, w_pooled, fuse.bias) + F.linear(first_out.bias, w_point)
-        point_term = point_term.contiguous()
-        kernels.add_layer_norm_gelu_(point_term[None], None, element_term[None], norm.weight, norm.bias, norm.eps)
-        return inference_linear(point_term, out.weight, out.bias).amax(dim=1)
+        element_bias = fuse.bias + F.linear(first_out.bias, w_point)
+        return kernels.pointnet_pool(
+            points.contiguous(), first_in.weight, first_in.bias, first_norm.weight, first_norm.bias, first_norm.eps,
+            stacked_weight, stacked_bias, w_pooled.contiguous(), element_bias, norm.weight, norm.bias, norm.eps,
+            out.weight, out.bias,
+        )
 
 
 def _fill_invalid_with_first_valid(points: Tensor, valid: Tensor) -> Tensor:

@@ -20,6 +20,8 @@ Every pair-sized step of a layer depends only on its query row, so the pairs are
 of query rows (`ROW_BLOCK_PAIRS` pairs each) and the edges are kept as a list of such blocks: each
 block's temporaries (~4 MB) stay in cache and are recycled by the allocator, instead of
 10-50 MB tensors that are page-faulted afresh on every call (what made batch 8 slower per sample).
+At CPU inference the compiled kernels go further, one query row at a time: its products, memories,
+attention and edge update run in cache, and the updated edges are written over the old ones.
 Parameter names and shapes are those of a plain implementation (`proj_memory.0`, `multihead_attn.*`).
 """
 
@@ -33,8 +35,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-from polaris_planner.kernels import fused_inference, gelu, inference_linear
-from polaris_planner.model.blocks import mlp
+from polaris_planner.kernels import fused_inference, gelu, linear
+from polaris_planner.model.blocks import Linear, mlp
 
 # Pairs per row block: 8192 pairs x 128 channels x 4 bytes = 4 MB per block tensor. Measured (scene
 # encoder, N = 113, quiet machine, ms per sample): 2048 / 8192 / 32768 pairs / unblocked gave 56 / 55 /
@@ -67,8 +69,8 @@ class RelativeAttentionLayer(nn.Module):
         # Used as a parameter container (in_proj_weight, in_proj_bias, out_proj): the attention itself
         # is computed in folded form below.
         self.multihead_attn = nn.MultiheadAttention(dim, num_heads, dropout=dropout, batch_first=True)
-        self.linear1 = nn.Linear(dim, ff_dim)
-        self.linear2 = nn.Linear(ff_dim, dim)
+        self.linear1 = Linear(dim, ff_dim)
+        self.linear2 = Linear(ff_dim, dim)
         self.norm2 = nn.LayerNorm(dim)
         self.norm3 = nn.LayerNorm(dim)
         self.dropout = nn.Dropout(dropout)
@@ -79,87 +81,85 @@ class RelativeAttentionLayer(nn.Module):
     ) -> Tuple[Tensor, List[Tensor]]:
         """query (B, Q, D), key (B, N, D), edges: blocks (B, rows, N, E) matching `blocks`.
 
-        Returns updated queries (B, Q, D) and the updated edge blocks (the inputs when not updating).
+        Returns updated queries (B, Q, D) and the updated edge blocks (the inputs when not updating). At
+        CPU inference the updated edges are written over the input blocks, which are then returned.
         """
         b, q_len, d = query.shape
         h, dh = self.num_heads, d // self.num_heads
-        linear = self.proj_memory[0]
+        memory_linear = self.proj_memory[0]
         e = self.edge_dim
-        key_term = F.linear(key, linear.weight[:, e:e + d])[:, None]  # (B, 1, N, D), once per token
-        query_term = F.linear(query, linear.weight[:, e + d:], linear.bias)[:, :, None]  # (B, Q, 1, D)
+        key_term = linear(key, memory_linear.weight[:, e:e + d])  # (B, N, D), once per token
+        query_term = linear(query, memory_linear.weight[:, e + d:], memory_linear.bias)  # (B, Q, D)
         w_q, w_k, w_v = self.multihead_attn.in_proj_weight.chunk(3, dim=0)
         b_q, _, b_v = self.multihead_attn.in_proj_bias.chunk(3, dim=0)
-        q = F.linear(query, w_q, b_q).view(b * q_len, h, dh) * (1.0 / math.sqrt(dh))
+        q = linear(query, w_q, b_q).view(b * q_len, h, dh) * (1.0 / math.sqrt(dh))
         # Key projection folded into the query: per-head queries in memory space (B, Q, H, D), as one
         # batched product over the heads (cheaper to issue than the einsum at these sizes).
         q_mem = torch.bmm(q.transpose(0, 1), w_k.view(h, dh, d)).transpose(0, 1).reshape(b, q_len, h, d)
         kernels = fused_inference(query, key, *edges)
         if kernels is None:
-            mask = None if key_valid is None else ~key_valid[:, None, :, None]  # (B, 1, N, 1)
-            w_edge = linear.weight[:, :e]
+            contexts, weight_sums, edges = self._pair_blocks(edges, blocks, key_term, query_term, q_mem, key_valid)
         else:
-            valid = key.new_ones(key.shape[:2], dtype=torch.bool) if key_valid is None else key_valid.contiguous()
-            w_edge = linear.weight[:, :e].contiguous()
-        contexts, weight_sums, new_edges = [], [], []
-        for rows, edge in zip(blocks, edges):
-            if kernels is None:
-                context, weight_sum, new_edge = self._pair_block(edge, w_edge, key_term, query_term[:, rows],
-                                                                 q_mem[:, rows], mask)
-            else:
-                context, weight_sum, new_edge = self._pair_block_fused(
-                    kernels, edge, w_edge, key_term, query_term[:, rows], q_mem[:, rows], valid
-                )
-            contexts.append(context)
-            weight_sums.append(weight_sum)
-            if new_edge is not None:
-                new_edges.append(new_edge)
+            contexts, weight_sums = self._pair_blocks_fused(kernels, edges, blocks, key_term, query_term, q_mem,
+                                                            key_valid)
         # Value projection after the weighted sum (exact: it is linear); its bias scales with the
         # total weight, which is 1 except under attention dropout.
         context = torch.cat(contexts, dim=1).view(b * q_len, h, d).transpose(0, 1)
         values = torch.bmm(context, w_v.view(h, dh, d).transpose(1, 2)).transpose(0, 1).reshape(b, q_len, h, dh)
         values = values + b_v.view(h, dh) * torch.cat(weight_sums, dim=1)
-        attended = self.multihead_attn.out_proj(values.reshape(b, q_len, d))
+        out_proj = self.multihead_attn.out_proj
+        attended = linear(values.reshape(b, q_len, d), out_proj.weight, out_proj.bias)
         x = self.norm2(query + self.dropout(attended))
         x = self.norm3(x + self.dropout(self.linear2(self.dropout(gelu(self.linear1(x))))))
-        return x, (new_edges if self.update_edge else edges)
+        return x, edges
 
-    def _pair_block(
-        self, edge: Tensor, w_edge: Tensor, key_term: Tensor, query_term: Tensor, q_mem: Tensor, mask: Optional[Tensor]
-    ) -> Tuple[Tensor, Tensor, Optional[Tensor]]:
-        """One row block: its memories, its attention (context, weight sum) and its updated edges."""
-        memory = torch.matmul(edge, w_edge.t())  # the one per-pair projection
-        memory += key_term
-        memory += query_term
-        memory = self.proj_memory[2](self.proj_memory[1](memory))
-        new_edge = None
-        if self.update_edge:
-            update = self.proj_edge(memory)
-            update += edge
-            new_edge = self.norm_edge(update)
-        context, weight_sum = self._attend(q_mem, memory, mask)
-        return context, weight_sum, new_edge
+    def _pair_blocks(
+        self, edges: List[Tensor], blocks: List[slice], key_term: Tensor, query_term: Tensor, q_mem: Tensor,
+        key_valid: Optional[Tensor],
+    ) -> Tuple[List[Tensor], List[Tensor], List[Tensor]]:
+        """Per row block: its memories, its attention (context, weight sum) and its updated edges."""
+        mask = None if key_valid is None else ~key_valid[:, None, :, None]  # (B, 1, N, 1)
+        w_edge = self.proj_memory[0].weight[:, :self.edge_dim]
+        contexts, weight_sums, new_edges = [], [], []
+        for rows, edge in zip(blocks, edges):
+            memory = torch.matmul(edge, w_edge.t())  # the one per-pair projection
+            memory += key_term[:, None]
+            memory += query_term[:, rows, None]
+            memory = self.proj_memory[2](self.proj_memory[1](memory))
+            if self.update_edge:
+                update = self.proj_edge(memory)
+                update += edge
+                new_edges.append(self.norm_edge(update))
+            context, weight_sum = self._attend(q_mem[:, rows], memory, mask)
+            contexts.append(context)
+            weight_sums.append(weight_sum)
+        return contexts, weight_sums, (new_edges if self.update_edge else edges)
 
-    def _pair_block_fused(
-        self, kernels: Any, edge: Tensor, w_edge: Tensor, key_term: Tensor, query_term: Tensor, q_mem: Tensor,
-        key_valid: Tensor,
-    ) -> Tuple[Tensor, Tensor, Optional[Tensor]]:
-        """`_pair_block` for inference: the memories with their attention, and the edge update, each in
-        one kernel pass after its product."""
-        memory = inference_linear(edge, w_edge)
-        norm = self.proj_memory[1]
-        context, weight_sum = kernels.pair_memory_attention_(
-            memory, key_term[:, 0].contiguous(), query_term[:, :, 0].contiguous(), norm.weight, norm.bias, norm.eps,
-            q_mem.contiguous(), key_valid,
-        )
-        new_edge = None
+    def _pair_blocks_fused(
+        self, kernels: Any, edges: List[Tensor], blocks: List[slice], key_term: Tensor, query_term: Tensor,
+        q_mem: Tensor, key_valid: Optional[Tensor],
+    ) -> Tuple[List[Tensor], List[Tensor]]:
+        """`_pair_blocks` for inference in one kernel pass per block (`relative_layer_rows_`): each query
+        row's products, memories, attention and edge update run while the row is in cache, and the
+        updated edges are written over the old ones."""
+        valid = key_term.new_ones(key_term.shape[:2], dtype=torch.bool) if key_valid is None else key_valid.contiguous()
+        memory_norm = self.proj_memory[1]
+        memory_weight_t = self.proj_memory[0].weight[:, :self.edge_dim].t().contiguous()
+        update: Tuple[Any, ...] = (None, None, None, None, 0.0, None, None, 0.0)
         if self.update_edge:
-            linear, norm = self.proj_edge[0], self.proj_edge[1]
-            new_edge = inference_linear(memory, linear.weight)  # a fresh tensor: the kernel overwrites it
-            kernels.bias_layer_norm_gelu_residual_layer_norm_(
-                new_edge, linear.bias, edge, norm.weight, norm.bias, norm.eps,
-                self.norm_edge.weight, self.norm_edge.bias, self.norm_edge.eps,
+            update_linear, norm = self.proj_edge[0], self.proj_edge[1]
+            update = (update_linear.weight.t().contiguous(), update_linear.bias, norm.weight, norm.bias, norm.eps,
+                      self.norm_edge.weight, self.norm_edge.bias, self.norm_edge.eps)
+        key_term = key_term.contiguous()
+        contexts, weight_sums = [], []
+        for rows, edge in zip(blocks, edges):
+            context, weight_sum = kernels.relative_layer_rows_(
+                edge, memory_weight_t, key_term, query_term[:, rows].contiguous(), memory_norm.weight,
+                memory_norm.bias, memory_norm.eps, q_mem[:, rows].contiguous(), valid, *update,
             )
-        return context, weight_sum, new_edge
+            contexts.append(context)
+            weight_sums.append(weight_sum)
+        return contexts, weight_sums
 
     def _attend(self, q_mem: Tensor, memory: Tensor, mask: Optional[Tensor]) -> Tuple[Tensor, Tensor]:
         """Attention weights of one row block over its memories and the weighted memory sum."""
@@ -201,9 +201,10 @@ class RelativeTransformer(nn.Module):
         return query
 
     def _embed_edges(self, edge_input: Tensor) -> Tensor:
-        """The edge MLP; at CPU inference its first product and GELU in one kernel pass (`inference_linear`)."""
-        if fused_inference(edge_input) is None:
+        """The edge MLP; at CPU inference in one kernel pass (`mlp_gelu`: its hidden layer never leaves
+        the cache)."""
+        kernels = fused_inference(edge_input)
+        if kernels is None:
             return self.edge_embed(edge_input)
         first, last = self.edge_embed[0], self.edge_embed[2]
-        hidden = inference_linear(edge_input.contiguous(), first.weight, first.bias, apply_gelu=True)
-        return inference_linear(hidden, last.weight, last.bias)
+        return kernels.mlp_gelu(edge_input.contiguous(), first.weight, first.bias, last.weight, last.bias)

@@ -13,6 +13,7 @@ import torch.nn.functional as F
 
 from polaris_planner import kernels
 from polaris_planner.contract import collate, empty_sample
+from polaris_planner.model.blocks import mlp
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.mamba import Mamba
 from polaris_planner.model.map_encoder import PointNet
@@ -60,77 +61,87 @@ def test_mamba_kernels_refuse_bad_input() -> None:
         OPS.mamba_conv_silu(xz, torch.randn(3, 8, 4), bias, valid)
 
 
-def _pair_inputs(batch: int = 2, rows: int = 5, keys: int = 7, dim: int = 48, seed: int = 0):
+def _layer_inputs(batch: int, rows: int, keys: int, dim: int, edge_dim: int, heads: int, update: bool, seed: int = 0):
+    """Inputs of `relative_layer_rows_` (weights transposed as it takes them) and the same as plain
+    tensors for the reference formulas."""
     g = torch.Generator().manual_seed(seed)
-    x = torch.randn(batch, rows, keys, dim, generator=g) * 3.0
-    key_term = torch.randn(batch, keys, dim, generator=g)
-    query_term = torch.randn(batch, rows, dim, generator=g)
+
+    def randn(*shape: int, scale: float = 1.0) -> torch.Tensor:
+        return torch.randn(*shape, generator=g) * scale
+
     # Wide affine parameters: GELU sees values far into both tails.
-    weight, bias = torch.randn(dim, generator=g) * 3.0, torch.randn(dim, generator=g)
-    return x, key_term, query_term, weight, bias
+    p = dict(edge=randn(batch, rows, keys, edge_dim, scale=2.0), w_memory=randn(dim, edge_dim, scale=0.3),
+             key_term=randn(batch, keys, dim), query_term=randn(batch, rows, dim), norm_w=randn(dim, scale=3.0),
+             norm_b=randn(dim), q_mem=randn(batch, rows, heads, dim, scale=0.3),
+             valid=torch.rand(batch, keys, generator=g) > 0.3)
+    if update:
+        p.update(w_update=randn(edge_dim, dim, scale=0.3), b_update=randn(edge_dim), update_norm_w=randn(edge_dim) + 0.5,
+                 update_norm_b=randn(edge_dim), edge_norm_w=randn(edge_dim) + 0.5, edge_norm_b=randn(edge_dim))
+    return p
+
+
+def _run_layer_rows(p: dict, edge: torch.Tensor):
+    update = ((p["w_update"].t().contiguous(), p["b_update"], p["update_norm_w"], p["update_norm_b"], 1e-5,
+               p["edge_norm_w"], p["edge_norm_b"], 1e-6) if "w_update" in p else (None, None, None, None, 0.0, None, None, 0.0))
+    return OPS.relative_layer_rows_(edge, p["w_memory"].t().contiguous(), p["key_term"], p["query_term"], p["norm_w"],
+                                    p["norm_b"], 1e-5, p["q_mem"], p["valid"], *update)
 
 
 @needs_kernels
-def test_add_layer_norm_gelu_matches_pytorch() -> None:
-    x, key_term, query_term, weight, bias = _pair_inputs()
-    expected = F.gelu(F.layer_norm(x + key_term[:, None] + query_term[:, :, None], (x.shape[-1],), weight, bias, 1e-5))
-    got = x.clone()
-    OPS.add_layer_norm_gelu_(got, key_term, query_term, weight, bias, 1e-5)
-    torch.testing.assert_close(got, expected, rtol=1e-5, atol=2e-6)
-
-
-@needs_kernels
-def test_edge_update_matches_pytorch() -> None:
-    x, residual, _, weight1, bias1 = _pair_inputs(seed=1)
-    residual = torch.randn_like(x)
-    bias = torch.randn(x.shape[-1])
-    weight2, bias2 = torch.rand(x.shape[-1]) + 0.5, torch.randn(x.shape[-1])
-    d = x.shape[-1]
-    expected = F.layer_norm(residual + F.gelu(F.layer_norm(x + bias, (d,), weight1, bias1, 1e-5)), (d,), weight2, bias2, 1e-6)
-    got = x.clone()
-    OPS.bias_layer_norm_gelu_residual_layer_norm_(got, bias, residual, weight1, bias1, 1e-5, weight2, bias2, 1e-6)
-    torch.testing.assert_close(got, expected, rtol=1e-5, atol=2e-6)
+@pytest.mark.parametrize(
+    "keys, dim, edge_dim, heads, update",
+    [
+        (7, 64, 64, 8, True),  # 8 heads, D % 32 == 0: the register-blocked attention; 7 keys: a row tail
+        (7, 32, 48, 8, False),  # the last layer: no edge update
+        (50, 16, 16, 8, True),  # more keys than one product block (48 rows)
+        (9, 40, 24, 4, True),  # widths that are not multiples of the tiles, the general attention loop
+    ],
+)
+def test_relative_layer_rows_matches_the_layer_formulas(keys: int, dim: int, edge_dim: int, heads: int,
+                                                        update: bool) -> None:
+    p = _layer_inputs(3, 3, keys, dim, edge_dim, heads, update, seed=2)
+    p["valid"][1, 2:5] = False
+    p["valid"][1, 0] = True  # some valid and some invalid keys, in an odd count
+    p["valid"][2] = False  # no valid key: zero weights and context
+    memory = F.gelu(F.layer_norm(p["edge"] @ p["w_memory"].t() + p["key_term"][:, None] + p["query_term"][:, :, None],
+                                 (dim,), p["norm_w"], p["norm_b"], 1e-5))
+    scores = torch.einsum("brnd,brhd->brnh", memory, p["q_mem"]).masked_fill(~p["valid"][:, None, :, None], float("-inf"))
+    weights = torch.softmax(scores, dim=2).nan_to_num(0.0)
+    edge = p["edge"].clone()
+    context, weight_sum = _run_layer_rows(p, edge)
+    torch.testing.assert_close(context, torch.einsum("brnh,brnd->brhd", weights, memory), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(weight_sum[:2], torch.ones(2, 3, heads, 1), rtol=0, atol=1e-6)
+    assert torch.all(weight_sum[2] == 0) and torch.all(context[2] == 0)
+    if update:
+        hidden = F.gelu(F.layer_norm(memory @ p["w_update"].t() + p["b_update"], (edge_dim,), p["update_norm_w"],
+                                     p["update_norm_b"], 1e-5))
+        expected = F.layer_norm(p["edge"] + hidden, (edge_dim,), p["edge_norm_w"], p["edge_norm_b"], 1e-6)
+        torch.testing.assert_close(edge, expected, rtol=1e-5, atol=2e-5)  # updated in place
+    else:
+        assert torch.equal(edge, p["edge"])
+    # Masked keys do not reach the attention: changing their edges changes no context.
+    changed = p["edge"].clone()
+    changed[1, :, 2:5] = 1e4
+    torch.testing.assert_close(_run_layer_rows(p, changed)[0], context, rtol=0, atol=1e-6)
 
 
 @needs_kernels
 def test_bad_input_is_refused_and_left_unchanged() -> None:
-    x, key_term, query_term, weight, bias = _pair_inputs()
-    before = x.clone()
+    p = _layer_inputs(2, 3, 7, 32, 32, 8, update=True)
+    edge = p["edge"].clone()
     with pytest.raises(RuntimeError, match="float32"):
-        OPS.add_layer_norm_gelu_(x, key_term.double(), query_term, weight, bias, 1e-5)
+        _run_layer_rows(dict(p, key_term=p["key_term"].double()), edge)
     with pytest.raises(RuntimeError, match="contiguous"):
-        OPS.add_layer_norm_gelu_(x, key_term.transpose(1, 2).contiguous().transpose(1, 2), query_term, weight, bias, 1e-5)
+        _run_layer_rows(dict(p, key_term=p["key_term"].transpose(1, 2).contiguous().transpose(1, 2)), edge)
     with pytest.raises(RuntimeError, match="key_term must be"):
-        OPS.add_layer_norm_gelu_(x, key_term[:, :3].contiguous(), query_term, weight, bias, 1e-5)
-    assert torch.equal(x, before)
-
-
-@needs_kernels
-@pytest.mark.parametrize("dim", [16, 32, 64])  # 8 heads with D % 32 == 0 take the register-blocked path
-def test_pair_memory_attention_matches_layer_norm_gelu_then_softmax_attention(dim: int) -> None:
-    x, key_term, query_term, weight, bias = _pair_inputs(batch=3, rows=3, keys=7, dim=dim, seed=2)
-    q_mem = torch.randn(3, 3, 8, dim, generator=torch.Generator().manual_seed(5)) * 0.3
-    valid = torch.ones(3, 7, dtype=torch.bool)
-    valid[1, 2:5] = False  # 4 valid keys in sample 1, 7 (an odd count) in sample 0
-    valid[2] = False  # no valid key: zero weights and context
-    memory = F.gelu(F.layer_norm(x + key_term[:, None] + query_term[:, :, None], (dim,), weight, bias, 1e-5))
-    scores = torch.einsum("brnd,brhd->brnh", memory, q_mem).masked_fill(~valid[:, None, :, None], float("-inf"))
-    weights = torch.softmax(scores, dim=2).nan_to_num(0.0)
-    got = x.clone()
-    context, weight_sum = OPS.pair_memory_attention_(got, key_term, query_term, weight, bias, 1e-5, q_mem, valid)
-    torch.testing.assert_close(got, memory, rtol=1e-5, atol=2e-6)
-    torch.testing.assert_close(context, torch.einsum("brnh,brnd->brhd", weights, memory), rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(weight_sum[:2], torch.ones(2, 3, 8, 1), rtol=0, atol=1e-6)
-    assert torch.all(weight_sum[2] == 0) and torch.all(context[2] == 0)
-    # Masked keys do not reach the attention: changing their inputs changes no context.
-    changed = x.clone()
-    changed[1, :, 2:5] = 1e4
-    again = OPS.pair_memory_attention_(changed, key_term, query_term, weight, bias, 1e-5, q_mem, valid)[0]
-    torch.testing.assert_close(again, context, rtol=0, atol=1e-6)
-    # Other head counts take the general dot-product loop.
-    context4, _ = OPS.pair_memory_attention_(x.clone(), key_term, query_term, weight, bias, 1e-5, q_mem[:, :, :4].contiguous(), valid)
-    weights4 = torch.softmax(scores[..., :4], dim=2).nan_to_num(0.0)
-    torch.testing.assert_close(context4, torch.einsum("brnh,brnd->brhd", weights4, memory), rtol=1e-5, atol=1e-5)
+        _run_layer_rows(dict(p, key_term=p["key_term"][:, :3].contiguous()), edge)
+    with pytest.raises(RuntimeError, match="update_bias must have"):
+        _run_layer_rows(dict(p, b_update=p["b_update"][:5].contiguous()), edge)
+    with pytest.raises(RuntimeError, match="needs all of its"):
+        OPS.relative_layer_rows_(edge, p["w_memory"].t().contiguous(), p["key_term"], p["query_term"], p["norm_w"],
+                                 p["norm_b"], 1e-5, p["q_mem"], p["valid"], p["w_update"].t().contiguous(), None, None,
+                                 None, 1e-5, None, None, 1e-5)
+    assert torch.equal(edge, p["edge"])
 
 
 @needs_kernels
@@ -220,17 +231,18 @@ def test_gelu_matches_torch_and_keeps_autograd() -> None:
 @pytest.mark.parametrize(
     "rows, in_dim",
     [
-        (6, 128),  # F.linear
+        (6, 128),  # the kernels' few-rows product
+        (6, 5),  # F.linear: an input width that the few-rows product does not take
+        (kernels.FEW_ROWS_MAX + 1, 128),  # F.linear
         (kernels.ONEDNN_MIN_MACS // (128 * 256) + 3, 128),  # oneDNN: enough multiply-adds
-        (kernels.ONEDNN_MIN_MACS // (128 * 256) + 3, kernels.NARROW_MAX_IN + 1),  # oneDNN: a large output
-        (kernels.ONEDNN_MIN_OUTPUTS // 256 + 3, 5),  # the kernels' narrow-input loop
+        (kernels.ONEDNN_MIN_OUTPUTS // 256 + 3, 5),  # oneDNN: a large output
         (1, 1),
     ],
 )
 @pytest.mark.parametrize("apply_gelu", [False, True])
 def test_inference_linear_matches_linear(rows: int, in_dim: int, apply_gelu: bool) -> None:
-    """Small products are F.linear itself; large ones (by multiply-adds or by output size) oneDNN's
-    where PyTorch has it, those over a few input features the kernels' own; the results agree."""
+    """Products over a few rows run in the kernels' loop, large ones (by multiply-adds or by output size)
+    in oneDNN's where PyTorch has it, the rest in F.linear itself; the results agree."""
     g = torch.Generator().manual_seed(4)
     x, weight, bias = (torch.randn(shape, generator=g) for shape in ((1, rows, in_dim), (256, in_dim), (256,)))
     expected = F.linear(x, weight, bias)
@@ -241,12 +253,28 @@ def test_inference_linear_matches_linear(rows: int, in_dim: int, apply_gelu: boo
 
 
 @needs_kernels
-def test_narrow_linear_refuses_mismatched_shapes() -> None:
-    x, weight, bias = torch.randn(3, 5), torch.randn(8, 4), torch.randn(8)
-    with pytest.raises(RuntimeError, match="weight must be"):
-        OPS.narrow_linear(x, weight, bias, False)
-    with pytest.raises(RuntimeError, match="bias must have"):
-        OPS.narrow_linear(x, torch.randn(8, 5), bias[:7].contiguous(), False)
+@pytest.mark.parametrize("rows", [1, 2, 5])  # odd counts: the last row is paired with itself
+def test_few_rows_linear_matches_linear(rows: int) -> None:
+    g = torch.Generator().manual_seed(6)
+    x, weight, bias = torch.randn(rows, 48, generator=g), torch.randn(24, 48, generator=g), torch.randn(24, generator=g)
+    torch.testing.assert_close(OPS.few_rows_linear(x, weight, bias, False), F.linear(x, weight, bias), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(OPS.few_rows_linear(x, weight, None, True), F.gelu(F.linear(x, weight)), rtol=1e-5, atol=1e-5)
+    with pytest.raises(RuntimeError, match="in % 16 == 0"):
+        OPS.few_rows_linear(x[:, :40].contiguous(), weight[:, :40].contiguous(), bias, False)
+
+
+@needs_kernels
+@pytest.mark.parametrize("in_dim, hidden, out_dim", [(5, 128, 128), (3, 40, 24)])
+def test_mlp_gelu_matches_the_mlp(in_dim: int, hidden: int, out_dim: int) -> None:
+    """The edge MLP's kernel, over more rows than one block (48) and with widths off the tile sizes."""
+    torch.manual_seed(5)
+    net = mlp(in_dim, hidden, out_dim)
+    x = torch.randn(2, 61, in_dim) * 3.0
+    with torch.no_grad():
+        got = OPS.mlp_gelu(x, net[0].weight, net[0].bias, net[2].weight, net[2].bias)
+        torch.testing.assert_close(got, net(x), rtol=1e-5, atol=1e-5)
+        with pytest.raises(RuntimeError, match="weights must be"):
+            OPS.mlp_gelu(x, net[2].weight, net[0].bias, net[2].weight, net[2].bias)
 
 
 @needs_kernels
