@@ -28,7 +28,7 @@ import logging
 import os
 import platform
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional, Tuple
 
 import torch
 
@@ -186,6 +186,23 @@ def inference_linear(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch
     if apply_gelu:
         return op(x, weight, bias, "gelu", [], "none")
     return op(x, weight, bias, "none", [], "")
+
+
+_DERIVED_WEIGHTS = "_polaris_kernel_weights"
+
+
+def derived_weights(module: torch.nn.Module, build: Callable[[], Tuple[Any, ...]]) -> Tuple[Any, ...]:
+    """Weights that the kernels take in another form than the module's parameters (transposed, folded),
+    built by `build` once and kept on the module until one of its parameters changes: in place (an
+    optimiser step, a state-dict load) or by a move to another device or dtype. Rebuilding them on
+    every forward cost ~1 ms at the nuPlan size (each 128 x 512 transpose alone ~60 us)."""
+    key = tuple((p.data_ptr(), p._version) for p in module.parameters())
+    cached = module.__dict__.get(_DERIVED_WEIGHTS)
+    if cached is None or cached[0] != key:
+        with torch.inference_mode(False), torch.no_grad():
+            cached = (key, build())
+        module.__dict__[_DERIVED_WEIGHTS] = cached  # not a parameter or buffer: never in a state dict
+    return cached[1]
 
 
 def fused_inference(*tensors: torch.Tensor) -> Optional[Any]:

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Tuple
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-from polaris_planner.kernels import fused_inference
+from polaris_planner.kernels import derived_weights, fused_inference
 from polaris_planner.model.blocks import mlp
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.inputs import map_point_dim
@@ -57,17 +57,24 @@ class PointNet(nn.Module):
         into the second's per-point product, which is linear in it: with g the hidden point features,
         h = W_o g + b_o and W_p h = (W_p W_o) g + W_p b_o, so one product of g with [W_o; W_p W_o] gives
         both (a quarter fewer multiply-adds per point)."""
-        first_in, first_norm, _, first_out = self.first
-        fuse, norm, _, out = self.second
+        first_in, first_norm, _, _ = self.first
+        _, norm, _, out = self.second
+        w_in_t, w_stack_t, b_stack, w_pool_t, b_element, w_out_t = derived_weights(self, self._kernel_weights)
+        return kernels.pointnet_pool(
+            points.contiguous(), w_in_t, first_in.bias, first_norm.weight, first_norm.bias, first_norm.eps,
+            w_stack_t, b_stack, w_pool_t, b_element, norm.weight, norm.bias, norm.eps, w_out_t, out.bias,
+        )
+
+    def _kernel_weights(self) -> Tuple[Tensor, ...]:
+        """`pointnet_pool`'s weights: transposed, with the stacked product and its biases folded."""
+        first_in, _, _, first_out = self.first
+        fuse, _, _, out = self.second
         w_point, w_pooled = fuse.weight[:, : self.pool_dim], fuse.weight[:, self.pool_dim :]
         stacked_weight = torch.cat([first_out.weight, w_point @ first_out.weight])
         stacked_bias = torch.cat([first_out.bias, torch.zeros_like(first_out.bias)])
         element_bias = fuse.bias + F.linear(first_out.bias, w_point)
-        return kernels.pointnet_pool(
-            points.contiguous(), first_in.weight, first_in.bias, first_norm.weight, first_norm.bias, first_norm.eps,
-            stacked_weight, stacked_bias, w_pooled.contiguous(), element_bias, norm.weight, norm.bias, norm.eps,
-            out.weight, out.bias,
-        )
+        return (first_in.weight.t().contiguous(), stacked_weight.t().contiguous(), stacked_bias,
+                w_pooled.t().contiguous(), element_bias, out.weight.t().contiguous())
 
 
 def _fill_invalid_with_first_valid(points: Tensor, valid: Tensor) -> Tensor:

@@ -35,7 +35,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-from polaris_planner.kernels import fused_inference, gelu, linear
+from polaris_planner.kernels import derived_weights, fused_inference, gelu, linear
 from polaris_planner.model.blocks import Linear, mlp
 
 # Pairs per row block: 8192 pairs x 128 channels x 4 bytes = 4 MB per block tensor. Measured (scene
@@ -144,11 +144,11 @@ class RelativeAttentionLayer(nn.Module):
         updated edges are written over the old ones."""
         valid = key_term.new_ones(key_term.shape[:2], dtype=torch.bool) if key_valid is None else key_valid.contiguous()
         memory_norm = self.proj_memory[1]
-        memory_weight_t = self.proj_memory[0].weight[:, :self.edge_dim].t().contiguous()
+        memory_weight_t, update_weight_t = derived_weights(self, self._transposed_pair_weights)
         update: Tuple[Any, ...] = (None, None, None, None, 0.0, None, None, 0.0)
         if self.update_edge:
-            update_linear, norm = self.proj_edge[0], self.proj_edge[1]
-            update = (update_linear.weight.t().contiguous(), update_linear.bias, norm.weight, norm.bias, norm.eps,
+            norm = self.proj_edge[1]
+            update = (update_weight_t, self.proj_edge[0].bias, norm.weight, norm.bias, norm.eps,
                       self.norm_edge.weight, self.norm_edge.bias, self.norm_edge.eps)
         key_term = key_term.contiguous()
         contexts, weight_sums = [], []
@@ -160,6 +160,11 @@ class RelativeAttentionLayer(nn.Module):
             contexts.append(context)
             weight_sums.append(weight_sum)
         return contexts, weight_sums
+
+    def _transposed_pair_weights(self) -> Tuple[Tensor, Optional[Tensor]]:
+        """The edge projection's and edge update's weights as the kernels' products take them."""
+        memory_weight_t = self.proj_memory[0].weight[:, :self.edge_dim].t().contiguous()
+        return memory_weight_t, (self.proj_edge[0].weight.t().contiguous() if self.update_edge else None)
 
     def _attend(self, q_mem: Tensor, memory: Tensor, mask: Optional[Tensor]) -> Tuple[Tensor, Tensor]:
         """Attention weights of one row block over its memories and the weighted memory sum."""
@@ -207,4 +212,7 @@ class RelativeTransformer(nn.Module):
         if kernels is None:
             return self.edge_embed(edge_input)
         first, last = self.edge_embed[0], self.edge_embed[2]
-        return kernels.mlp_gelu(edge_input.contiguous(), first.weight, first.bias, last.weight, last.bias)
+        first_t, last_t = derived_weights(
+            self.edge_embed, lambda: (first.weight.t().contiguous(), last.weight.t().contiguous())
+        )
+        return kernels.mlp_gelu(edge_input.contiguous(), first_t, first.bias, last_t, last.bias)

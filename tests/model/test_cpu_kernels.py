@@ -271,7 +271,7 @@ def test_mlp_gelu_matches_the_mlp(in_dim: int, hidden: int, out_dim: int) -> Non
     net = mlp(in_dim, hidden, out_dim)
     x = torch.randn(2, 61, in_dim) * 3.0
     with torch.no_grad():
-        got = OPS.mlp_gelu(x, net[0].weight, net[0].bias, net[2].weight, net[2].bias)
+        got = OPS.mlp_gelu(x, net[0].weight.t().contiguous(), net[0].bias, net[2].weight.t().contiguous(), net[2].bias)
         torch.testing.assert_close(got, net(x), rtol=1e-5, atol=1e-5)
         with pytest.raises(RuntimeError, match="weights must be"):
             OPS.mlp_gelu(x, net[2].weight, net[0].bias, net[2].weight, net[2].bias)
@@ -304,3 +304,32 @@ def test_loading_the_kernels_keeps_denormals() -> None:
     """-ffast-math at link time would set flush-to-zero for the whole process; it is a compile flag only."""
     tiny = torch.tensor([1e-39], dtype=torch.float32)  # below float32's smallest normal (1.2e-38)
     assert (tiny * 1.0).item() != 0.0
+
+
+@needs_kernels
+def test_derived_kernel_weights_follow_parameter_changes() -> None:
+    """The transposed / folded weights kept for the kernels are rebuilt when a parameter changes in place
+    (an optimiser step) or is loaded from a state dict: inference keeps matching the PyTorch path."""
+    torch.manual_seed(2)
+    net = PointNet(4, 32, 48, 32).eval()
+    layer = RelativeTransformer(dim=32, edge_in_dim=5, num_layers=2, num_heads=8, ff_dim=64, dropout=0.0).eval()
+    points, point_valid = torch.randn(5, 6, 4), torch.ones(5, 6, dtype=torch.bool)
+    query, edges = torch.randn(1, 7, 32), torch.randn(1, 7, 7, 5)
+
+    def agree() -> None:
+        with torch.inference_mode():
+            fused_points, fused_scene = net(points, point_valid), layer(query, None, edges, None)
+        torch.testing.assert_close(fused_points, net(points, point_valid).detach(), rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(fused_scene, layer(query, None, edges, None).detach(), rtol=1e-5, atol=1e-5)
+
+    agree()
+    with torch.no_grad():
+        for module in (net, layer):
+            for parameter in module.parameters():
+                parameter.mul_(1.5)
+    agree()
+    net.load_state_dict(PointNet(4, 32, 48, 32).state_dict())
+    layer.load_state_dict(
+        RelativeTransformer(dim=32, edge_in_dim=5, num_layers=2, num_heads=8, ff_dim=64, dropout=0.0).state_dict()
+    )
+    agree()
