@@ -390,7 +390,9 @@ class Mamba(nn.Module):
         y = kernels.mamba_scan_gate(u, dt, A, x_dbl, self.dt_rank, _stack_directions(skips), xz, valid)  # [L, B, d]
         if steps is not None:
             return inference_linear(_at_steps(y, steps), self.out_proj.weight, self.out_proj.bias)
-        return inference_linear(y, self.out_proj.weight, self.out_proj.bias).transpose(0, 1).contiguous()
+        # [B, L, d] as a view of time-major storage: the residual addition that follows reads it as
+        # is, which spares a copy into batch-first order.
+        return inference_linear(y, self.out_proj.weight, self.out_proj.bias).transpose(0, 1)
 
 
 def _at_steps(time_major: Tensor, steps: Tensor) -> Tensor:
