@@ -4,10 +4,10 @@ At the nuPlan size on 2 cores, a forward pass with PyTorch ops spends most of it
 layers' pair tensors (113 x 113 pairs x 128 channels per layer, streamed through memory by a product
 and then by each LayerNorm / GELU / attention step), on the PointNets' per-point tensors, and in Mamba,
 whose scan PyTorch runs as five small ops per time step. `cpu_kernels.cpp` computes the pair work
-query row by query row and the PointNets element by element, products included, so that each block is
-finished while it is in cache; it runs the scan with its state kept in cache, together with Mamba's
-convolution, gates and masks; and `inference_linear` sends the remaining products to oneDNN or, over
-a few rows, to the kernels' own loop. They are used only where no gradient is recorded
+query row by query row, the PointNets element by element and each Mamba mixer sequence by sequence,
+products included, so that each block is finished while it is in cache (the scan with its state in
+L1); `inference_linear` sends the remaining products to oneDNN or, over a few rows, to the kernels'
+own loop. They are used only where no gradient is recorded
 (`torch.no_grad` / `torch.inference_mode`, as in the planner and evaluation), on float32 CPU tensors;
 training and everything else take the PyTorch path, which the tests compare them against. Measured
 speed: docs/network.md.

@@ -1,11 +1,11 @@
-// Fused CPU kernels for inference (no autograd). The relative layers' pair work, the edge MLP and the
-// map PointNets run through one register-tiled product (`row_product`) over blocks of rows small enough
-// to stay in cache, and apply their LayerNorm / GELU chains, attention and pooling to each block before
-// it leaves, so no pair-sized or point-sized temporary is ever written to memory. Mamba's convolution
-// and selective scan run with their gates (the scan would otherwise be five small PyTorch ops per time
-// step). A GELU and a product over a few rows replace single PyTorch ops whose set-up or weight packing
-// costs more than their arithmetic. Compiled on first use by polaris_planner.kernels; the PyTorch
-// implementations stay the reference and the training path.
+// Fused CPU kernels for inference (no autograd). The relative layers' pair work, the edge MLP, the map
+// PointNets and Mamba's mixers run through one register-tiled product (`row_product`) over blocks of
+// rows small enough to stay in cache (a query row, a map element, a sequence), and apply their LayerNorm
+// / GELU chains, attention, pooling or selective scan to each block before it leaves, so no pair-,
+// point- or step-sized temporary is ever written to memory. A GELU and a product over a few rows
+// replace single PyTorch ops whose set-up or weight packing costs more than their arithmetic. Compiled
+// on first use by polaris_planner.kernels; the PyTorch implementations stay the reference and the
+// training path.
 //
 // Built with -O3 -ffast-math -fopenmp and the host's instruction set: the inner loops over channels
 // are vectorised (exp and erf as branch-free polynomials, log1p through glibc's vector math library).
@@ -601,82 +601,106 @@ std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
   return {context, weight_sum};
 }
 
-// Mamba's causal depthwise convolution + SiLU, for every scan direction, read straight from in_proj's
-// output. xz [L, B, 2d] (x = first half, zeroed at invalid steps); weight [K, d, W]; bias [K, d];
-// valid [B, L] bool -> u [K, L, B, d]. Direction 1 (when K = 2) runs on the time-reversed sequence.
-at::Tensor mamba_conv_silu(const at::Tensor& xz, const at::Tensor& weight, const at::Tensor& bias,
-                           const at::Tensor& valid) {
-  for (auto [t, name] : {std::pair{xz, "xz"}, {weight, "weight"}, {bias, "bias"}}) check_float_cpu_contiguous(t, name);
-  TORCH_CHECK(xz.dim() == 3 && xz.size(2) % 2 == 0, "xz must be [L, B, 2d]");
-  const int64_t L = xz.size(0), B = xz.size(1), d = xz.size(2) / 2;
-  TORCH_CHECK(weight.dim() == 3 && weight.size(1) == d && (weight.size(0) == 1 || weight.size(0) == 2),
-              "weight must be [K, d, W] with K = 1 or 2");
-  const int64_t K = weight.size(0), W = weight.size(2);
-  TORCH_CHECK(bias.dim() == 2 && bias.size(0) == K && bias.size(1) == d, "bias must be [K, d]");
-  check_bool_mask(valid, B, L, "valid must be a contiguous bool [B, L] CPU tensor");
-  at::Tensor u = at::empty({K, L, B, d}, xz.options());
-  const at::Tensor taps = weight.transpose(1, 2).contiguous();  // [K, W, d]: each tap's weights contiguous
-  const float *px = xz.data_ptr<float>(), *pw = taps.data_ptr<float>(), *pb = bias.data_ptr<float>();
-  const bool* pv = valid.data_ptr<bool>();
-  float* pu = u.data_ptr<float>();
-  at::parallel_for(0, K * L * B, 16, [&](int64_t begin, int64_t end) {
-    std::vector<float> acc(d);
-    for (int64_t task = begin; task < end; ++task) {
-      const int64_t k = task / (L * B), t = (task / B) % L, b = task % B;
-      const float *wk = pw + k * W * d, *bk = pb + k * d;
-      for (int64_t c = 0; c < d; ++c) acc[c] = bk[c];
-      for (int64_t i = 0; i < W; ++i) {
-        const int64_t s = t - (W - 1) + i;  // step of the direction's own sequence
-        if (s < 0) continue;
-        const int64_t step = k == 0 ? s : L - 1 - s;  // the same step in original time
-        if (!pv[b * L + step]) continue;
-        const float* xs = px + (step * B + b) * 2 * d;
-        for (int64_t c = 0; c < d; ++c) acc[c] += wk[i * d + c] * xs[c];
-      }
-      float* out = pu + ((k * L + t) * B + b) * d;
-      for (int64_t c = 0; c < d; ++c) out[c] = silu(acc[c]);
-    }
-  });
-  return u;
-}
-
-// The rest of a Mamba mixer after x_proj and dt_proj, per sequence: delta = softplus(dt) (0 at invalid
-// steps), the selective scan of every direction (direction 1 time-reversed, added back in original
-// time), the D skip, the SiLU(z) gate, and 0 at invalid steps.
-// u, dt [K, L, B, d]; A [K, N, d]; x_dbl [K, L * B, R + 2N] (B at offset R, C at R + N); D [K, d];
-// xz [L, B, 2d] (z = second half); valid [B, L] bool -> y [L, B, d].
-at::Tensor mamba_scan_gate(const at::Tensor& u, const at::Tensor& dt, const at::Tensor& A, const at::Tensor& x_dbl,
-                           int64_t bc_offset, const at::Tensor& D, const at::Tensor& xz, const at::Tensor& valid) {
-  for (auto [t, name] : {std::pair{u, "u"}, {dt, "dt"}, {A, "A"}, {x_dbl, "x_dbl"}, {D, "D"}, {xz, "xz"}})
+// A whole Mamba mixer for inference, one sequence at a time with every intermediate in cache (so no
+// [L, B, 2d] tensor and no transposes exist): in_proj, the causal depthwise convolution + SiLU of each
+// scan direction (direction 1 on the time-reversed sequence; invalid steps contribute nothing),
+// x_proj, dt_proj and softplus (delta 0 at invalid steps: the state passes through unchanged), the
+// selective scan with the D skip (the directions added in original time), the SiLU(z) gate, 0 at
+// invalid steps, and out_proj, for every step or only at steps[b]. The products run in `row_product`.
+// hidden [B, L, m]; valid [B, L] bool; steps [B] long or none; the weights transposed: in_weight_t
+// [m, 2d], x_weight_t [K, d, >= R + 2N] (columns past R + 2N are ignored: padding them to a multiple of
+// 16 keeps its product off the scalar tail), dt_weight_t [K, R, d], out_weight_t [d, m]; conv_taps [K, W, d]
+// (tap-major); conv_bias, dt_bias, D [K, d]; A [K, N, d] (= -exp(A_log), transposed); in_bias [2d]
+// and out_bias [m] or none -> [B, L, m], or [B, m] with steps.
+at::Tensor mamba_mixer(const at::Tensor& hidden, const at::Tensor& valid, const std::optional<at::Tensor>& steps,
+                       const at::Tensor& in_weight_t, const std::optional<at::Tensor>& in_bias,
+                       const at::Tensor& conv_taps, const at::Tensor& conv_bias, const at::Tensor& x_weight_t,
+                       int64_t dt_rank, const at::Tensor& dt_weight_t, const at::Tensor& dt_bias, const at::Tensor& A,
+                       const at::Tensor& D, const at::Tensor& out_weight_t,
+                       const std::optional<at::Tensor>& out_bias) {
+  for (auto [t, name] : {std::pair{hidden, "hidden"}, {in_weight_t, "in_weight_t"}, {conv_taps, "conv_taps"},
+                         {conv_bias, "conv_bias"}, {x_weight_t, "x_weight_t"}, {dt_weight_t, "dt_weight_t"},
+                         {dt_bias, "dt_bias"}, {A, "A"}, {D, "D"}, {out_weight_t, "out_weight_t"}})
     check_float_cpu_contiguous(t, name);
-  TORCH_CHECK(u.dim() == 4 && dt.sizes() == u.sizes(), "u and dt must be [K, L, B, d] alike");
-  const int64_t K = u.size(0), L = u.size(1), B = u.size(2), d = u.size(3), N = A.size(1);
-  TORCH_CHECK(A.dim() == 3 && A.size(0) == K && A.size(2) == d, "A must be [K, N, d]");
-  TORCH_CHECK(x_dbl.dim() == 3 && x_dbl.size(0) == K && x_dbl.size(1) == L * B && x_dbl.size(2) >= bc_offset + 2 * N &&
-                  bc_offset >= 0,
-              "x_dbl must be [K, L * B, R + 2N]");
-  TORCH_CHECK(D.dim() == 2 && D.size(0) == K && D.size(1) == d, "D must be [K, d]");
-  TORCH_CHECK(xz.dim() == 3 && xz.size(0) == L && xz.size(1) == B && xz.size(2) == 2 * d, "xz must be [L, B, 2d]");
+  TORCH_CHECK(hidden.dim() == 3, "hidden must be [B, L, d_model]");
+  const int64_t B = hidden.size(0), L = hidden.size(1), m = hidden.size(2);
   check_bool_mask(valid, B, L, "valid must be a contiguous bool [B, L] CPU tensor");
-  at::Tensor y = at::zeros({L, B, d}, u.options());
-  const float *pu = u.data_ptr<float>(), *pdt = dt.data_ptr<float>(), *pA = A.data_ptr<float>();
-  const float *pxd = x_dbl.data_ptr<float>(), *pD = D.data_ptr<float>(), *pxz = xz.data_ptr<float>();
+  TORCH_CHECK(in_weight_t.dim() == 2 && in_weight_t.size(0) == m && in_weight_t.size(1) % 2 == 0,
+              "in_weight_t must be [d_model, 2 d_inner]");
+  const int64_t d = in_weight_t.size(1) / 2;
+  TORCH_CHECK(conv_taps.dim() == 3 && (conv_taps.size(0) == 1 || conv_taps.size(0) == 2) && conv_taps.size(2) == d,
+              "conv_taps must be [K, W, d_inner] with K = 1 or 2");
+  const int64_t K = conv_taps.size(0), W = conv_taps.size(1);
+  TORCH_CHECK(x_weight_t.dim() == 3 && x_weight_t.size(0) == K && x_weight_t.size(1) == d,
+              "x_weight_t must be [K, d_inner, >= R + 2N]");
+  TORCH_CHECK(A.dim() == 3 && A.size(0) == K && A.size(2) == d, "A must be [K, N, d_inner]");
+  const int64_t N = A.size(1), width = x_weight_t.size(2), R = dt_rank;
+  TORCH_CHECK(R >= 1 && R + 2 * N <= width, "x_weight_t must have at least dt_rank + 2N columns");
+  TORCH_CHECK(dt_weight_t.dim() == 3 && dt_weight_t.size(0) == K && dt_weight_t.size(1) == R &&
+                  dt_weight_t.size(2) == d,
+              "dt_weight_t must be [K, R, d_inner]");
+  for (auto [t, name] : {std::pair{conv_bias, "conv_bias"}, {dt_bias, "dt_bias"}, {D, "D"}})
+    TORCH_CHECK(t.dim() == 2 && t.size(0) == K && t.size(1) == d, name, " must be [K, d_inner]");
+  TORCH_CHECK(out_weight_t.dim() == 2 && out_weight_t.size(0) == d, "out_weight_t must be [d_inner, d_model]");
+  const int64_t n_out = out_weight_t.size(1);
+  if (in_bias) {
+    check_float_cpu_contiguous(*in_bias, "in_bias");
+    TORCH_CHECK(in_bias->numel() == 2 * d, "in_bias must have 2 d_inner elements");
+  }
+  if (out_bias) {
+    check_float_cpu_contiguous(*out_bias, "out_bias");
+    TORCH_CHECK(out_bias->numel() == n_out, "out_bias must have d_model elements");
+  }
+  const int64_t* pst = nullptr;
+  if (steps) {
+    TORCH_CHECK(steps->device().is_cpu() && steps->scalar_type() == at::kLong && steps->is_contiguous() &&
+                    steps->dim() == 1 && steps->size(0) == B,
+                "steps must be a contiguous long [B] CPU tensor");
+    pst = steps->data_ptr<int64_t>();
+    for (int64_t b = 0; b < B; ++b) TORCH_CHECK(pst[b] >= 0 && pst[b] < L, "steps must lie in [0, L)");
+  }
+  at::Tensor out = steps ? at::empty({B, n_out}, hidden.options()) : at::empty({B, L, n_out}, hidden.options());
+  const float *ph = hidden.data_ptr<float>(), *pin = in_weight_t.data_ptr<float>();
+  const float* pinb = in_bias ? in_bias->data_ptr<float>() : nullptr;
+  const float *ptaps = conv_taps.data_ptr<float>(), *pcb = conv_bias.data_ptr<float>();
+  const float *pxw = x_weight_t.data_ptr<float>(), *pdw = dt_weight_t.data_ptr<float>(), *pdb = dt_bias.data_ptr<float>();
+  const float *pA = A.data_ptr<float>(), *pD = D.data_ptr<float>(), *pow_ = out_weight_t.data_ptr<float>();
+  const float* pob = out_bias ? out_bias->data_ptr<float>() : nullptr;
   const bool* pv = valid.data_ptr<bool>();
-  float* py = y.data_ptr<float>();
-  const int64_t row_width = x_dbl.size(2);
+  float* po = out.data_ptr<float>();
   at::parallel_for(0, B, 1, [&](int64_t begin, int64_t end) {
-    std::vector<float> state(N * d), delta(d), dx(d), out(d);
+    std::vector<float> xz(L * 2 * d), u(L * d), x_dbl(L * width), dt_in(L * R), dt(L * d), y(L * d), state(N * d);
+    std::vector<float> delta(d), dx(d), step_out(d);
     for (int64_t b = begin; b < end; ++b) {
+      const bool* vb = pv + b * L;
+      row_product(ph + b * L * m, L, m, pin, 2 * d, pinb, xz.data());
+      std::fill(y.begin(), y.end(), 0.0f);
       for (int64_t k = 0; k < K; ++k) {
+        const float *taps = ptaps + k * W * d, *cb = pcb + k * d;
+        for (int64_t t = 0; t < L; ++t) {  // t: the direction's own time
+          float* ut = u.data() + t * d;
+          std::copy(cb, cb + d, ut);
+          for (int64_t i = 0; i < W; ++i) {
+            const int64_t s = t - (W - 1) + i;
+            if (s < 0) continue;
+            const int64_t step = k == 0 ? s : L - 1 - s;
+            if (!vb[step]) continue;
+            const float *xs = xz.data() + step * 2 * d, *w = taps + i * d;
+            for (int64_t c = 0; c < d; ++c) ut[c] += w[c] * xs[c];
+          }
+          for (int64_t c = 0; c < d; ++c) ut[c] = silu(ut[c]);
+        }
+        row_product(u.data(), L, d, pxw + k * d * width, width, nullptr, x_dbl.data());
+        for (int64_t t = 0; t < L; ++t) std::copy_n(x_dbl.data() + t * width, R, dt_in.data() + t * R);
+        row_product(dt_in.data(), L, R, pdw + k * R * d, d, pdb + k * d, dt.data());
         std::fill(state.begin(), state.end(), 0.0f);
         const float *Ak = pA + k * N * d, *Dk = pD + k * d;
         for (int64_t t = 0; t < L; ++t) {
-          const int64_t step = k == 0 ? t : L - 1 - t;  // original time
-          const int64_t row = (k * L + t) * B + b;
-          const float *ut = pu + row * d, *dtt = pdt + row * d;
-          const float* Bt = pxd + (k * L * B + t * B + b) * row_width + bc_offset;
+          const int64_t step = k == 0 ? t : L - 1 - t;
+          const float *ut = u.data() + t * d, *dtt = dt.data() + t * d;
+          const float* Bt = x_dbl.data() + t * width + R;
           const float* Ct = Bt + N;
-          if (pv[b * L + step]) {
+          if (vb[step]) {
             for (int64_t c = 0; c < d; ++c) {
               const float raw = dtt[c];
               delta[c] = raw > 20.0f ? raw : log1pf(exp_poly(raw));  // torch's softplus (threshold 20)
@@ -686,7 +710,7 @@ at::Tensor mamba_scan_gate(const at::Tensor& u, const at::Tensor& dt, const at::
           }
           for (int64_t c = 0; c < d; ++c) {
             dx[c] = delta[c] * ut[c];
-            out[c] = Dk[c] * ut[c];
+            step_out[c] = Dk[c] * ut[c];
           }
           for (int64_t n = 0; n < N; ++n) {
             const float bn = Bt[n], cn = Ct[n];
@@ -694,25 +718,29 @@ at::Tensor mamba_scan_gate(const at::Tensor& u, const at::Tensor& dt, const at::
             float* h = state.data() + n * d;
             for (int64_t c = 0; c < d; ++c) {
               h[c] = exp_poly(delta[c] * An[c]) * h[c] + dx[c] * bn;
-              out[c] += cn * h[c];
+              step_out[c] += cn * h[c];
             }
           }
-          float* yt = py + (step * B + b) * d;
-          for (int64_t c = 0; c < d; ++c) yt[c] += out[c];
+          float* yt = y.data() + step * d;
+          for (int64_t c = 0; c < d; ++c) yt[c] += step_out[c];
         }
       }
       for (int64_t t = 0; t < L; ++t) {
-        float* yt = py + (t * B + b) * d;
-        if (!pv[b * L + t]) {
+        float* yt = y.data() + t * d;
+        if (!vb[t]) {
           std::fill(yt, yt + d, 0.0f);
           continue;
         }
-        const float* z = pxz + (t * B + b) * 2 * d + d;
+        const float* z = xz.data() + t * 2 * d + d;
         for (int64_t c = 0; c < d; ++c) yt[c] *= silu(z[c]);
       }
+      if (pst)
+        row_product(y.data() + pst[b] * d, 1, d, pow_, n_out, pob, po + b * n_out);
+      else
+        row_product(y.data(), L, d, pow_, n_out, pob, po + b * L * n_out);
     }
   });
-  return y;
+  return out;
 }
 
 }  // namespace
@@ -725,10 +753,10 @@ TORCH_LIBRARY(polaris_cpu, m) {
         "Tensor w_stack_t, Tensor b_stack, Tensor w_pool_t, Tensor b_element, Tensor norm2_weight, Tensor norm2_bias, "
         "float eps2, Tensor w_out_t, Tensor b_out) -> Tensor",
         &pointnet_pool);
-  m.def("mamba_conv_silu(Tensor xz, Tensor weight, Tensor bias, Tensor valid) -> Tensor", &mamba_conv_silu);
-  m.def("mamba_scan_gate(Tensor u, Tensor dt, Tensor A, Tensor x_dbl, int bc_offset, Tensor D, Tensor xz, Tensor valid) "
-        "-> Tensor",
-        &mamba_scan_gate);
+  m.def("mamba_mixer(Tensor hidden, Tensor valid, Tensor? steps, Tensor in_weight_t, Tensor? in_bias, "
+        "Tensor conv_taps, Tensor conv_bias, Tensor x_weight_t, int dt_rank, Tensor dt_weight_t, Tensor dt_bias, Tensor A, "
+        "Tensor D, Tensor out_weight_t, Tensor? out_bias) -> Tensor",
+        &mamba_mixer);
   m.def("relative_layer_rows_(Tensor(a!) edge, Tensor memory_weight_t, Tensor key_term, Tensor query_term, "
         "Tensor memory_norm_weight, Tensor memory_norm_bias, float memory_eps, Tensor q_mem, Tensor key_valid, "
         "Tensor? update_weight_t, Tensor? update_bias, Tensor? update_norm_weight, Tensor? update_norm_bias, "

@@ -33,7 +33,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-from polaris_planner.kernels import fused_inference, inference_linear
+from polaris_planner.kernels import derived_weights, fused_inference
 
 ScanFn = Callable[..., Tensor]
 ConvFn = Callable[..., Tensor]
@@ -368,31 +368,32 @@ class Mamba(nn.Module):
     def _forward_fused(
         self, kernels: Any, hidden_states: Tensor, valid: Optional[Tensor], steps: Optional[Tensor]
     ) -> Tensor:
-        """`forward` for CPU inference with the compiled kernels (`polaris_planner.kernels`): the
-        masking, convolution + SiLU, softplus, scans, skip and gate run in two kernels between the
-        projections, which stay PyTorch matrix products. Same mathematics and masking as `forward`."""
-        convs, x_projs, dt_projs, a_logs, skips = zip(*self._directions())
+        """`forward` for CPU inference with the compiled kernels (`polaris_planner.kernels`): the whole
+        mixer in one pass per sequence (`mamba_mixer`), products included, with every intermediate in
+        cache. Same mathematics and masking as `forward`."""
         batch, length, _ = hidden_states.shape
         if valid is None:
             valid = torch.ones(batch, length, dtype=torch.bool)
-        valid = valid.to(torch.bool).contiguous()
-        xz = inference_linear(hidden_states.transpose(0, 1).contiguous(), self.in_proj.weight, self.in_proj.bias)
-        conv_w = _stack_directions([conv.weight.squeeze(1) for conv in convs])  # [K, d, W]
-        conv_b = _stack_directions([conv.bias if conv.bias is not None else conv.weight.new_zeros(self.d_inner)
-                                    for conv in convs])
-        u = kernels.mamba_conv_silu(xz, conv_w, conv_b, valid)  # [K, L, B, d]
-        n_dir = u.shape[0]
-        x_dbl = torch.bmm(u.view(n_dir, -1, self.d_inner), _stack_directions([lin.weight.t() for lin in x_projs]))
-        dt_w = _stack_directions([lin.weight.t() for lin in dt_projs])
-        dt_b = _stack_directions([lin.bias for lin in dt_projs]).unsqueeze(1)
-        dt = torch.baddbmm(dt_b, x_dbl[..., : self.dt_rank], dt_w).view_as(u)
-        A = (-torch.exp(_stack_directions(a_logs))).transpose(1, 2).contiguous()  # [K, N, d]
-        y = kernels.mamba_scan_gate(u, dt, A, x_dbl, self.dt_rank, _stack_directions(skips), xz, valid)  # [L, B, d]
-        if steps is not None:
-            return inference_linear(_at_steps(y, steps), self.out_proj.weight, self.out_proj.bias)
-        # [B, L, d] as a view of time-major storage: the residual addition that follows reads it as
-        # is, which spares a copy into batch-first order.
-        return inference_linear(y, self.out_proj.weight, self.out_proj.bias).transpose(0, 1)
+        steps = None if steps is None else steps.to(torch.long).contiguous()
+        weights = derived_weights(self, self._kernel_weights)
+        return kernels.mamba_mixer(hidden_states.contiguous(), valid.to(torch.bool).contiguous(), steps, *weights)
+
+    def _kernel_weights(self) -> Tuple[Any, ...]:
+        """`mamba_mixer`'s weights after `steps`: transposed and stacked over the directions, A = -exp(A_log);
+        x_proj's columns padded with zeros to a multiple of 16."""
+        convs, x_projs, dt_projs, a_logs, skips = zip(*self._directions())
+        x_weight_t = _stack_directions([lin.weight.t() for lin in x_projs])  # [K, d, R + 2N]
+        x_weight_t = F.pad(x_weight_t, (0, -x_weight_t.shape[-1] % 16)).contiguous()
+        conv_b = [conv.bias if conv.bias is not None else conv.weight.new_zeros(self.d_inner) for conv in convs]
+        return (
+            self.in_proj.weight.t().contiguous(), self.in_proj.bias,
+            _stack_directions([conv.weight.squeeze(1).t() for conv in convs]).contiguous(),  # [K, W, d]
+            _stack_directions(conv_b).contiguous(), x_weight_t, self.dt_rank,
+            _stack_directions([lin.weight.t() for lin in dt_projs]).contiguous(),  # [K, R, d]
+            _stack_directions([lin.bias for lin in dt_projs]).contiguous(),
+            (-torch.exp(_stack_directions(a_logs))).transpose(1, 2).contiguous(),  # [K, N, d]
+            _stack_directions(skips).contiguous(), self.out_proj.weight.t().contiguous(), self.out_proj.bias,
+        )
 
 
 def _at_steps(time_major: Tensor, steps: Tensor) -> Tensor:

@@ -44,21 +44,29 @@ def test_mamba_mixer_inference_matches_pytorch_path(bidirectional: bool, masked:
         valid[3, 5] = False  # a gap
         valid[4] = False  # nothing observed
     reference = mixer(x, valid)  # gradient recorded: the PyTorch path
+    last = torch.tensor([10, 3, 6, 0, 9, 10])
     with torch.inference_mode():
         fused = mixer(x, valid)
+        fused_at_steps = mixer(x, valid, steps=last)
     torch.testing.assert_close(fused, reference.detach(), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(fused_at_steps, reference.detach()[torch.arange(6), last], rtol=1e-5, atol=1e-5)
     if masked:
         assert torch.all(fused[~valid] == 0)
 
 
 @needs_kernels
-def test_mamba_kernels_refuse_bad_input() -> None:
-    xz, valid = torch.randn(5, 3, 16), torch.ones(3, 5, dtype=torch.bool)
-    weight, bias = torch.randn(1, 8, 4), torch.randn(1, 8)
+def test_mamba_mixer_kernel_refuses_bad_input() -> None:
+    mixer = Mamba(16, d_state=4)
+    x, valid = torch.randn(3, 5, 16), torch.ones(3, 5, dtype=torch.bool)
+    weights = mixer._kernel_weights()
     with pytest.raises(RuntimeError, match="valid must be"):
-        OPS.mamba_conv_silu(xz, weight, bias, valid.t().contiguous())
-    with pytest.raises(RuntimeError, match="weight must be"):
-        OPS.mamba_conv_silu(xz, torch.randn(3, 8, 4), bias, valid)
+        OPS.mamba_mixer(x, valid.t().contiguous(), None, *weights)
+    with pytest.raises(RuntimeError, match="steps must lie"):
+        OPS.mamba_mixer(x, valid, torch.tensor([0, 5, 1]), *weights)
+    with pytest.raises(RuntimeError, match="in_weight_t must be"):
+        OPS.mamba_mixer(x[..., :8].contiguous(), valid, None, *weights)
+    with pytest.raises(RuntimeError, match="at least dt_rank"):
+        OPS.mamba_mixer(x, valid, None, *weights[:4], weights[4][..., :6].contiguous(), *weights[5:])
 
 
 def _layer_inputs(batch: int, rows: int, keys: int, dim: int, edge_dim: int, heads: int, update: bool, seed: int = 0):
