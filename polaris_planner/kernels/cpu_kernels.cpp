@@ -9,14 +9,16 @@
 //
 // Built with -O3 -ffast-math -fopenmp and the host's instruction set: the inner loops over channels
 // are vectorised (exp and erf as branch-free polynomials, log1p through glibc's vector math library).
-// Work is split with at::parallel_for over PyTorch's own OpenMP pool, so torch.set_num_threads
-// governs these kernels too. Only compile flags carry -ffast-math: linking with it would set the
-// process-wide flush-to-zero mode.
+// Work is split over PyTorch's own OpenMP pool (at::parallel_for; the large kernels hand out chunks to
+// whichever thread is free), so torch.set_num_threads governs these kernels too. Only compile flags
+// carry -ffast-math: linking with it would set the process-wide flush-to-zero mode.
 
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
+#include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -30,6 +32,34 @@ void check_float_cpu_contiguous(const at::Tensor& t, const char* name) {
   TORCH_CHECK(t.device().is_cpu(), name, " must be a CPU tensor");
   TORCH_CHECK(t.scalar_type() == at::kFloat, name, " must be float32, got ", t.scalar_type());
   TORCH_CHECK(t.is_contiguous(), name, " must be contiguous");
+}
+
+// A work queue over [0, n) in chunks of `chunk` items: each of PyTorch's threads runs `worker(queue)`
+// once (building its scratch buffers once) and takes chunks with queue.take(begin, end) until none is
+// left. Chunks go to whichever thread is free, so a thread that the shared machine runs slower, or
+// that starts late, simply takes fewer; with at::parallel_for's fixed halves every call waits for the
+// slower thread.
+class ChunkQueue {
+ public:
+  ChunkQueue(int64_t n, int64_t chunk) : n_(n), chunk_(chunk) {}
+
+  bool take(int64_t& begin, int64_t& end) {
+    begin = next_.fetch_add(chunk_, std::memory_order_relaxed);
+    if (begin >= n_) return false;
+    end = std::min(begin + chunk_, n_);
+    return true;
+  }
+
+ private:
+  const int64_t n_, chunk_;
+  std::atomic<int64_t> next_{0};
+};
+
+template <typename Worker>
+void parallel_chunks(int64_t n, int64_t chunk, const Worker& worker) {
+  ChunkQueue queue(n, chunk);
+  const int64_t workers = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), (n + chunk - 1) / chunk));
+  at::parallel_for(0, workers, 1, [&](int64_t, int64_t) { worker(queue); });
 }
 
 // erf as a rational function of x on [-4, 4] (outside, erf is +-1 in float32): branch-free, so loops over
@@ -373,14 +403,15 @@ at::Tensor mlp_gelu(const at::Tensor& x, const at::Tensor& weight1_t, const at::
   const float *pb1 = bias1.data_ptr<float>(), *pb2 = bias2.data_ptr<float>();
   float* po = out.data_ptr<float>();
   const int64_t blocks = (M + kBlockRows - 1) / kBlockRows;
-  at::parallel_for(0, blocks, 1, [&](int64_t begin, int64_t end) {
+  parallel_chunks(blocks, 2, [&](ChunkQueue& queue) {
     std::vector<float> hidden(kBlockRows * H);
-    for (int64_t block = begin; block < end; ++block) {
-      const int64_t first_row = block * kBlockRows, rows = std::min(kBlockRows, M - first_row);
-      row_product(px + first_row * K, rows, K, pw1, H, pb1, hidden.data());
-      for (int64_t i = 0; i < rows * H; ++i) hidden[i] = gelu(hidden[i]);
-      row_product(hidden.data(), rows, H, pw2, n, pb2, po + first_row * n);
-    }
+    for (int64_t begin, end; queue.take(begin, end);)
+      for (int64_t block = begin; block < end; ++block) {
+        const int64_t first_row = block * kBlockRows, rows = std::min(kBlockRows, M - first_row);
+        row_product(px + first_row * K, rows, K, pw1, H, pb1, hidden.data());
+        for (int64_t i = 0; i < rows * H; ++i) hidden[i] = gelu(hidden[i]);
+        row_product(hidden.data(), rows, H, pw2, n, pb2, po + first_row * n);
+      }
   });
   return out;
 }
@@ -425,27 +456,28 @@ at::Tensor pointnet_pool(const at::Tensor& points, const at::Tensor& w_in_t, con
   const float *w2 = norm2_weight.data_ptr<float>(), *b2 = norm2_bias.data_ptr<float>();
   const float e1 = static_cast<float>(eps1), e2 = static_cast<float>(eps2);
   float* po = out.data_ptr<float>();
-  at::parallel_for(0, E, 1, [&](int64_t begin, int64_t end) {
+  parallel_chunks(E, 4, [&](ChunkQueue& queue) {
     std::vector<float> g(P * H1), ht(P * 2 * H2), pooled(H2), element(H2), y(P * n);
-    for (int64_t el = begin; el < end; ++el) {
-      row_product(pp + el * P * C, P, C, pin, H1, bin, g.data());
-      for (int64_t p = 0; p < P; ++p) add_layer_norm_gelu_row(g.data() + p * H1, nullptr, nullptr, w1, b1, H1, e1);
-      row_product(g.data(), P, H1, pstack, 2 * H2, bstack, ht.data());
-      std::copy(ht.begin(), ht.begin() + H2, pooled.begin());
-      for (int64_t p = 1; p < P; ++p)
-        for (int64_t c = 0; c < H2; ++c) pooled[c] = std::max(pooled[c], ht[p * 2 * H2 + c]);
-      row_product(pooled.data(), 1, H2, ppool, H2, belem, element.data());
-      for (int64_t p = 0; p < P; ++p)
-        add_layer_norm_gelu_row(ht.data() + p * 2 * H2 + H2, element.data(), nullptr, w2, b2, H2, e2);
-      // the per-point terms as rows of stride 2 H2: gather them for the output product
-      for (int64_t p = 0; p < P; ++p)
-        std::copy(ht.begin() + p * 2 * H2 + H2, ht.begin() + (p + 1) * 2 * H2, ht.begin() + p * H2);
-      row_product(ht.data(), P, H2, pout, n, bout, y.data());
-      float* o = po + el * n;
-      std::copy(y.begin(), y.begin() + n, o);
-      for (int64_t p = 1; p < P; ++p)
-        for (int64_t c = 0; c < n; ++c) o[c] = std::max(o[c], y[p * n + c]);
-    }
+    for (int64_t begin, end; queue.take(begin, end);)
+      for (int64_t el = begin; el < end; ++el) {
+        row_product(pp + el * P * C, P, C, pin, H1, bin, g.data());
+        for (int64_t p = 0; p < P; ++p) add_layer_norm_gelu_row(g.data() + p * H1, nullptr, nullptr, w1, b1, H1, e1);
+        row_product(g.data(), P, H1, pstack, 2 * H2, bstack, ht.data());
+        std::copy(ht.begin(), ht.begin() + H2, pooled.begin());
+        for (int64_t p = 1; p < P; ++p)
+          for (int64_t c = 0; c < H2; ++c) pooled[c] = std::max(pooled[c], ht[p * 2 * H2 + c]);
+        row_product(pooled.data(), 1, H2, ppool, H2, belem, element.data());
+        for (int64_t p = 0; p < P; ++p)
+          add_layer_norm_gelu_row(ht.data() + p * 2 * H2 + H2, element.data(), nullptr, w2, b2, H2, e2);
+        // the per-point terms as rows of stride 2 H2: gather them for the output product
+        for (int64_t p = 0; p < P; ++p)
+          std::copy(ht.begin() + p * 2 * H2 + H2, ht.begin() + (p + 1) * 2 * H2, ht.begin() + p * H2);
+        row_product(ht.data(), P, H2, pout, n, bout, y.data());
+        float* o = po + el * n;
+        std::copy(y.begin(), y.begin() + n, o);
+        for (int64_t p = 1; p < P; ++p)
+          for (int64_t c = 0; c < n; ++c) o[c] = std::max(o[c], y[p * n + c]);
+      }
   });
   return out;
 }
@@ -566,37 +598,39 @@ std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
   const float e0 = static_cast<float>(memory_eps), e1 = static_cast<float>(update_eps),
               e2 = static_cast<float>(edge_eps);
   const bool eight_heads = H == kHeads && D % kContextChannels == 0;
-  at::parallel_for(0, Bt * R, 1, [&](int64_t begin, int64_t end) {
+  parallel_chunks(Bt * R, 4, [&](ChunkQueue& queue) {
     std::vector<float> memory(N * D), updated(update ? N * E : 0);
     std::vector<float> scratch(eight_heads ? 0 : N * H + 2 * H);
     std::vector<heads_t> head_weights(eight_heads ? N : 0);
     std::vector<int64_t> keys(eight_heads ? N : 0);
-    for (int64_t row = begin; row < end; ++row) {
-      const int64_t b = row / R;
-      float* edges = pe + row * N * E;
-      float* mem = memory.data();
-      row_product(edges, N, E, pm, D, nullptr, mem);
-      // While the memories are normalised, ask for the next row's edges (into L2): the product reads
-      // its input in a pattern the hardware prefetcher follows only partly (7 % faster per block).
-      const char* next = reinterpret_cast<const char*>(edges + N * E);
-      const int64_t next_bytes = row + 1 < end ? N * E * static_cast<int64_t>(sizeof(float)) : 0;
-      const int64_t per_key = (next_bytes + N - 1) / N;
-      for (int64_t n = 0; n < N; ++n) {
-        for (int64_t offset = n * per_key; offset < std::min((n + 1) * per_key, next_bytes); offset += 64)
-          __builtin_prefetch(next + offset, 0, 2);
-        add_layer_norm_gelu_row(mem + n * D, pk + (b * N + n) * D, pq + row * D, pnw, pnb, D, e0);
+    for (int64_t begin, end; queue.take(begin, end);)
+      for (int64_t row = begin; row < end; ++row) {
+        const int64_t b = row / R;
+        float* edges = pe + row * N * E;
+        float* mem = memory.data();
+        row_product(edges, N, E, pm, D, nullptr, mem);
+        // While the memories are normalised, ask for the next row's edges (into L2): the product reads
+        // its input in a pattern the hardware prefetcher follows only partly (7 % faster per block).
+        const char* next = reinterpret_cast<const char*>(edges + N * E);
+        const int64_t next_bytes = row + 1 < end ? N * E * static_cast<int64_t>(sizeof(float)) : 0;
+        const int64_t per_key = (next_bytes + N - 1) / N;
+        for (int64_t n = 0; n < N; ++n) {
+          for (int64_t offset = n * per_key; offset < std::min((n + 1) * per_key, next_bytes); offset += 64)
+            __builtin_prefetch(next + offset, 0, 2);
+          add_layer_norm_gelu_row(mem + n * D, pk + (b * N + n) * D, pq + row * D, pnw, pnb, D, e0);
+        }
+        if (eight_heads)
+          attend_row_8_heads(mem, pqm + row * H * D, pv + b * N, N, D, head_weights.data(), keys.data(),
+                             pc + row * H * D, ps + row * H);
+        else
+          attend_row(mem, pqm + row * H * D, pv + b * N, N, D, H, scratch.data(), scratch.data() + N * H,
+                     scratch.data() + N * H + H, pc + row * H * D, ps + row * H);
+        if (!update) continue;
+        row_product(mem, N, D, pu, E, pub, updated.data());
+        for (int64_t n = 0; n < N; ++n)
+          edge_update_row(updated.data() + n * E, nullptr, edges + n * E, pw1, pb1, e1, pw2, pb2, e2, E,
+                          edges + n * E);
       }
-      if (eight_heads)
-        attend_row_8_heads(mem, pqm + row * H * D, pv + b * N, N, D, head_weights.data(), keys.data(),
-                           pc + row * H * D, ps + row * H);
-      else
-        attend_row(mem, pqm + row * H * D, pv + b * N, N, D, H, scratch.data(), scratch.data() + N * H,
-                   scratch.data() + N * H + H, pc + row * H * D, ps + row * H);
-      if (!update) continue;
-      row_product(mem, N, D, pu, E, pub, updated.data());
-      for (int64_t n = 0; n < N; ++n)
-        edge_update_row(updated.data() + n * E, nullptr, edges + n * E, pw1, pb1, e1, pw2, pb2, e2, E, edges + n * E);
-    }
   });
   return {context, weight_sum};
 }
@@ -663,82 +697,85 @@ at::Tensor mamba_mixer(const at::Tensor& hidden, const at::Tensor& valid, const 
   const float *ph = hidden.data_ptr<float>(), *pin = in_weight_t.data_ptr<float>();
   const float* pinb = in_bias ? in_bias->data_ptr<float>() : nullptr;
   const float *ptaps = conv_taps.data_ptr<float>(), *pcb = conv_bias.data_ptr<float>();
-  const float *pxw = x_weight_t.data_ptr<float>(), *pdw = dt_weight_t.data_ptr<float>(), *pdb = dt_bias.data_ptr<float>();
+  const float *pxw = x_weight_t.data_ptr<float>(), *pdw = dt_weight_t.data_ptr<float>();
+  const float* pdb = dt_bias.data_ptr<float>();
   const float *pA = A.data_ptr<float>(), *pD = D.data_ptr<float>(), *pow_ = out_weight_t.data_ptr<float>();
   const float* pob = out_bias ? out_bias->data_ptr<float>() : nullptr;
   const bool* pv = valid.data_ptr<bool>();
   float* po = out.data_ptr<float>();
-  at::parallel_for(0, B, 1, [&](int64_t begin, int64_t end) {
-    std::vector<float> xz(L * 2 * d), u(L * d), x_dbl(L * width), dt_in(L * R), dt(L * d), y(L * d), state(N * d);
+  parallel_chunks(B, 2, [&](ChunkQueue& queue) {
+    std::vector<float> xz(L * 2 * d), u(L * d), x_dbl(L * width), dt_in(L * R), dt(L * d), y(L * d);
+    std::vector<float> state(N * d);
     std::vector<float> delta(d), dx(d), step_out(d);
-    for (int64_t b = begin; b < end; ++b) {
-      const bool* vb = pv + b * L;
-      row_product(ph + b * L * m, L, m, pin, 2 * d, pinb, xz.data());
-      std::fill(y.begin(), y.end(), 0.0f);
-      for (int64_t k = 0; k < K; ++k) {
-        const float *taps = ptaps + k * W * d, *cb = pcb + k * d;
-        for (int64_t t = 0; t < L; ++t) {  // t: the direction's own time
-          float* ut = u.data() + t * d;
-          std::copy(cb, cb + d, ut);
-          for (int64_t i = 0; i < W; ++i) {
-            const int64_t s = t - (W - 1) + i;
-            if (s < 0) continue;
-            const int64_t step = k == 0 ? s : L - 1 - s;
-            if (!vb[step]) continue;
-            const float *xs = xz.data() + step * 2 * d, *w = taps + i * d;
-            for (int64_t c = 0; c < d; ++c) ut[c] += w[c] * xs[c];
+    for (int64_t begin, end; queue.take(begin, end);)
+      for (int64_t b = begin; b < end; ++b) {
+        const bool* vb = pv + b * L;
+        row_product(ph + b * L * m, L, m, pin, 2 * d, pinb, xz.data());
+        std::fill(y.begin(), y.end(), 0.0f);
+        for (int64_t k = 0; k < K; ++k) {
+          const float *taps = ptaps + k * W * d, *cb = pcb + k * d;
+          for (int64_t t = 0; t < L; ++t) {  // t: the direction's own time
+            float* ut = u.data() + t * d;
+            std::copy(cb, cb + d, ut);
+            for (int64_t i = 0; i < W; ++i) {
+              const int64_t s = t - (W - 1) + i;
+              if (s < 0) continue;
+              const int64_t step = k == 0 ? s : L - 1 - s;
+              if (!vb[step]) continue;
+              const float *xs = xz.data() + step * 2 * d, *w = taps + i * d;
+              for (int64_t c = 0; c < d; ++c) ut[c] += w[c] * xs[c];
+            }
+            for (int64_t c = 0; c < d; ++c) ut[c] = silu(ut[c]);
           }
-          for (int64_t c = 0; c < d; ++c) ut[c] = silu(ut[c]);
+          row_product(u.data(), L, d, pxw + k * d * width, width, nullptr, x_dbl.data());
+          for (int64_t t = 0; t < L; ++t) std::copy_n(x_dbl.data() + t * width, R, dt_in.data() + t * R);
+          row_product(dt_in.data(), L, R, pdw + k * R * d, d, pdb + k * d, dt.data());
+          std::fill(state.begin(), state.end(), 0.0f);
+          const float *Ak = pA + k * N * d, *Dk = pD + k * d;
+          for (int64_t t = 0; t < L; ++t) {
+            const int64_t step = k == 0 ? t : L - 1 - t;
+            const float *ut = u.data() + t * d, *dtt = dt.data() + t * d;
+            const float* Bt = x_dbl.data() + t * width + R;
+            const float* Ct = Bt + N;
+            if (vb[step]) {
+              for (int64_t c = 0; c < d; ++c) {
+                const float raw = dtt[c];
+                delta[c] = raw > 20.0f ? raw : log1pf(exp_poly(raw));  // torch's softplus (threshold 20)
+              }
+            } else {
+              std::fill(delta.begin(), delta.end(), 0.0f);
+            }
+            for (int64_t c = 0; c < d; ++c) {
+              dx[c] = delta[c] * ut[c];
+              step_out[c] = Dk[c] * ut[c];
+            }
+            for (int64_t n = 0; n < N; ++n) {
+              const float bn = Bt[n], cn = Ct[n];
+              const float* An = Ak + n * d;
+              float* h = state.data() + n * d;
+              for (int64_t c = 0; c < d; ++c) {
+                h[c] = exp_poly(delta[c] * An[c]) * h[c] + dx[c] * bn;
+                step_out[c] += cn * h[c];
+              }
+            }
+            float* yt = y.data() + step * d;
+            for (int64_t c = 0; c < d; ++c) yt[c] += step_out[c];
+          }
         }
-        row_product(u.data(), L, d, pxw + k * d * width, width, nullptr, x_dbl.data());
-        for (int64_t t = 0; t < L; ++t) std::copy_n(x_dbl.data() + t * width, R, dt_in.data() + t * R);
-        row_product(dt_in.data(), L, R, pdw + k * R * d, d, pdb + k * d, dt.data());
-        std::fill(state.begin(), state.end(), 0.0f);
-        const float *Ak = pA + k * N * d, *Dk = pD + k * d;
         for (int64_t t = 0; t < L; ++t) {
-          const int64_t step = k == 0 ? t : L - 1 - t;
-          const float *ut = u.data() + t * d, *dtt = dt.data() + t * d;
-          const float* Bt = x_dbl.data() + t * width + R;
-          const float* Ct = Bt + N;
-          if (vb[step]) {
-            for (int64_t c = 0; c < d; ++c) {
-              const float raw = dtt[c];
-              delta[c] = raw > 20.0f ? raw : log1pf(exp_poly(raw));  // torch's softplus (threshold 20)
-            }
-          } else {
-            std::fill(delta.begin(), delta.end(), 0.0f);
+          float* yt = y.data() + t * d;
+          if (!vb[t]) {
+            std::fill(yt, yt + d, 0.0f);
+            continue;
           }
-          for (int64_t c = 0; c < d; ++c) {
-            dx[c] = delta[c] * ut[c];
-            step_out[c] = Dk[c] * ut[c];
-          }
-          for (int64_t n = 0; n < N; ++n) {
-            const float bn = Bt[n], cn = Ct[n];
-            const float* An = Ak + n * d;
-            float* h = state.data() + n * d;
-            for (int64_t c = 0; c < d; ++c) {
-              h[c] = exp_poly(delta[c] * An[c]) * h[c] + dx[c] * bn;
-              step_out[c] += cn * h[c];
-            }
-          }
-          float* yt = y.data() + step * d;
-          for (int64_t c = 0; c < d; ++c) yt[c] += step_out[c];
+          const float* z = xz.data() + t * 2 * d + d;
+          for (int64_t c = 0; c < d; ++c) yt[c] *= silu(z[c]);
         }
+        if (pst)
+          row_product(y.data() + pst[b] * d, 1, d, pow_, n_out, pob, po + b * n_out);
+        else
+          row_product(y.data(), L, d, pow_, n_out, pob, po + b * L * n_out);
       }
-      for (int64_t t = 0; t < L; ++t) {
-        float* yt = y.data() + t * d;
-        if (!vb[t]) {
-          std::fill(yt, yt + d, 0.0f);
-          continue;
-        }
-        const float* z = xz.data() + t * 2 * d + d;
-        for (int64_t c = 0; c < d; ++c) yt[c] *= silu(z[c]);
-      }
-      if (pst)
-        row_product(y.data() + pst[b] * d, 1, d, pow_, n_out, pob, po + b * n_out);
-      else
-        row_product(y.data(), L, d, pow_, n_out, pob, po + b * L * n_out);
-    }
   });
   return out;
 }
@@ -754,8 +791,8 @@ TORCH_LIBRARY(polaris_cpu, m) {
         "float eps2, Tensor w_out_t, Tensor b_out) -> Tensor",
         &pointnet_pool);
   m.def("mamba_mixer(Tensor hidden, Tensor valid, Tensor? steps, Tensor in_weight_t, Tensor? in_bias, "
-        "Tensor conv_taps, Tensor conv_bias, Tensor x_weight_t, int dt_rank, Tensor dt_weight_t, Tensor dt_bias, Tensor A, "
-        "Tensor D, Tensor out_weight_t, Tensor? out_bias) -> Tensor",
+        "Tensor conv_taps, Tensor conv_bias, Tensor x_weight_t, int dt_rank, Tensor dt_weight_t, Tensor dt_bias, "
+        "Tensor A, Tensor D, Tensor out_weight_t, Tensor? out_bias) -> Tensor",
         &mamba_mixer);
   m.def("relative_layer_rows_(Tensor(a!) edge, Tensor memory_weight_t, Tensor key_term, Tensor query_term, "
         "Tensor memory_norm_weight, Tensor memory_norm_bias, float memory_eps, Tensor q_mem, Tensor key_valid, "
