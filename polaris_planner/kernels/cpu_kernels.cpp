@@ -34,7 +34,7 @@ void check_float_cpu_contiguous(const at::Tensor& t, const char* name) {
   TORCH_CHECK(t.is_contiguous(), name, " must be contiguous");
 }
 
-// A work queue over [0, n) in chunks of `chunk` items: each of PyTorch's threads runs `worker(queue)`
+// A work queue over [0, n) in chunks of items: each of PyTorch's threads runs `worker(queue)`
 // once (building its scratch buffers once) and takes chunks with queue.take(begin, end) until none is
 // left. Chunks go to whichever thread is free, so a thread that the shared machine runs slower, or
 // that starts late, simply takes fewer; with at::parallel_for's fixed halves every call waits for the
@@ -55,10 +55,14 @@ class ChunkQueue {
   std::atomic<int64_t> next_{0};
 };
 
+// Chunks of at most max_chunk items, and at least four per thread where n allows (6 query rows on 2
+// threads go one by one, not as 4 + 2).
 template <typename Worker>
-void parallel_chunks(int64_t n, int64_t chunk, const Worker& worker) {
+void parallel_chunks(int64_t n, int64_t max_chunk, const Worker& worker) {
+  const int64_t threads = std::max<int64_t>(1, at::get_num_threads());
+  const int64_t chunk = std::clamp<int64_t>(n / (4 * threads), 1, max_chunk);
   ChunkQueue queue(n, chunk);
-  const int64_t workers = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), (n + chunk - 1) / chunk));
+  const int64_t workers = std::max<int64_t>(1, std::min<int64_t>(threads, (n + chunk - 1) / chunk));
   at::parallel_for(0, workers, 1, [&](int64_t, int64_t) { worker(queue); });
 }
 
