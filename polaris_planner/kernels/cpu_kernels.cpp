@@ -304,7 +304,7 @@ inline void attend_row_8_heads(const float* mem, const float* q, const bool* val
   }
 }
 
-// Register-tiled product for the kernels' cache-sized blocks (a query row's pairs, 48 edge rows, a map
+// Register-tiled product for the kernels' cache-sized blocks (a query row's pairs, a map
 // element's points, a sequence's steps): C [M, n] = A [M, K] B [K, n], with B the transposed weight
 // (row-major, n contiguous). Each tile keeps kTileRows x kTileVectors vectors of C in registers over the
 // whole K loop (one B load serves kTileRows rows; one broadcast of A serves kTileVectors vectors): a
@@ -385,40 +385,6 @@ void row_product(const float* a, int64_t M, int64_t K, const float* b, int64_t n
         out[m * n + col] = sum;
       }
   }
-}
-
-// y = W_2 GELU(W_1 x + b_1) + b_2, the network's two-layer MLP, for many rows (the edge embedding of
-// every token pair): per block of kBlockRows rows, both products by `row_product` with the hidden
-// block kept in L1 (it never exists as a tensor). x [..., K]; weight1_t [K, H] and weight2_t [H, n]
-// (the weights transposed); biases [H], [n] -> [..., n].
-at::Tensor mlp_gelu(const at::Tensor& x, const at::Tensor& weight1_t, const at::Tensor& bias1,
-                    const at::Tensor& weight2_t, const at::Tensor& bias2) {
-  for (auto [t, name] : {std::pair{x, "x"}, {weight1_t, "weight1_t"}, {bias1, "bias1"}, {weight2_t, "weight2_t"},
-                         {bias2, "bias2"}})
-    check_float_cpu_contiguous(t, name);
-  TORCH_CHECK(x.dim() >= 1 && weight1_t.dim() == 2 && weight1_t.size(0) == x.size(-1) && weight2_t.dim() == 2 &&
-                  weight2_t.size(0) == weight1_t.size(1),
-              "weights must be [in, H] and [H, out] (transposed) with in = x.size(-1)");
-  const int64_t K = weight1_t.size(0), H = weight1_t.size(1), n = weight2_t.size(1), M = K ? x.numel() / K : 0;
-  TORCH_CHECK(bias1.numel() == H && bias2.numel() == n, "biases must have one value per output");
-  std::vector<int64_t> shape(x.sizes().begin(), x.sizes().end());
-  shape.back() = n;
-  at::Tensor out = at::empty(shape, x.options());
-  const float *px = x.data_ptr<float>(), *pw1 = weight1_t.data_ptr<float>(), *pw2 = weight2_t.data_ptr<float>();
-  const float *pb1 = bias1.data_ptr<float>(), *pb2 = bias2.data_ptr<float>();
-  float* po = out.data_ptr<float>();
-  const int64_t blocks = (M + kBlockRows - 1) / kBlockRows;
-  parallel_chunks(blocks, 2, [&](ChunkQueue& queue) {
-    std::vector<float> hidden(kBlockRows * H);
-    for (int64_t begin, end; queue.take(begin, end);)
-      for (int64_t block = begin; block < end; ++block) {
-        const int64_t first_row = block * kBlockRows, rows = std::min(kBlockRows, M - first_row);
-        row_product(px + first_row * K, rows, K, pw1, H, pb1, hidden.data());
-        for (int64_t i = 0; i < rows * H; ++i) hidden[i] = gelu(hidden[i]);
-        row_product(hidden.data(), rows, H, pw2, n, pb2, po + first_row * n);
-      }
-  });
-  return out;
 }
 
 // A PointNet over map elements, element by element with every intermediate in cache (see
@@ -539,7 +505,11 @@ at::Tensor few_rows_linear(const at::Tensor& x, const at::Tensor& weight, const 
 // except the edges themselves: for row i, the memories m_ij = GELU(LayerNorm(W_e e_ij + key_term_j +
 // query_term_i)) (W_e e_ij by `row_product` into a per-thread buffer), the attention of q_mem_i over them
 // (context, weight sums), and when updating, e_ij <- LayerNorm_2(e_ij + GELU(LayerNorm_1(W_u m_ij + b_u)))
-// written over the edges in place. edge [Bt, R, N, E]; memory_weight_t [E, D] (W_e transposed);
+// written over the edges in place. With edge_input [Bt, R, N, C] and the edge MLP's transposed weights
+// (embed_weight1_t [C, H], embed_weight2_t [H, E]) and biases, the layer first computes each row's
+// edges e_ij = W_2 GELU(W_1 r_ij + b_1) + b_2 from their inputs itself, into `edge` (the first layer:
+// the edges then reach the memory product from the cache instead of from memory).
+// edge [Bt, R, N, E]; memory_weight_t [E, D] (W_e transposed);
 // key_term [Bt, N, D]; query_term [Bt, R, D] (with W_e's bias); q_mem [Bt, R, H, D]; key_valid [Bt, N];
 // update_weight_t [D, E] (W_u transposed) and update_bias [E], or none; the norms' parameters [D] / [E].
 std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
@@ -549,7 +519,9 @@ std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
     const std::optional<at::Tensor>& update_bias, const std::optional<at::Tensor>& update_norm_weight,
     const std::optional<at::Tensor>& update_norm_bias, double update_eps,
     const std::optional<at::Tensor>& edge_norm_weight, const std::optional<at::Tensor>& edge_norm_bias,
-    double edge_eps) {
+    double edge_eps, const std::optional<at::Tensor>& edge_input, const std::optional<at::Tensor>& embed_weight1_t,
+    const std::optional<at::Tensor>& embed_bias1, const std::optional<at::Tensor>& embed_weight2_t,
+    const std::optional<at::Tensor>& embed_bias2) {
   for (auto [t, name] : {std::pair{edge, "edge"}, {memory_weight_t, "memory_weight_t"}, {q_mem, "q_mem"}})
     check_float_cpu_contiguous(t, name);
   TORCH_CHECK(edge.dim() == 4, "edge must be [B, rows, keys, E]");
@@ -592,6 +564,34 @@ std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
     pw2 = edge_norm_weight->data_ptr<float>();
     pb2 = edge_norm_bias->data_ptr<float>();
   }
+  const bool embed = edge_input.has_value();
+  const int embed_present = embed_weight1_t.has_value() + embed_bias1.has_value() + embed_weight2_t.has_value() +
+                            embed_bias2.has_value();
+  TORCH_CHECK(embed_present == (embed ? 4 : 0), "embedding the edges needs both layers' weights and biases");
+  int64_t embed_in = 0, embed_hidden = 0;
+  const float *pein = nullptr, *pew1 = nullptr, *peb1 = nullptr, *pew2 = nullptr, *peb2 = nullptr;
+  if (embed) {
+    for (auto [t, name] : {std::pair{*edge_input, "edge_input"}, {*embed_weight1_t, "embed_weight1_t"},
+                           {*embed_bias1, "embed_bias1"}, {*embed_weight2_t, "embed_weight2_t"},
+                           {*embed_bias2, "embed_bias2"}})
+      check_float_cpu_contiguous(t, name);
+    TORCH_CHECK(edge_input->dim() == 4 && edge_input->size(0) == Bt && edge_input->size(1) == R &&
+                    edge_input->size(2) == N,
+                "edge_input must be [B, rows, keys, C]");
+    embed_in = edge_input->size(3);
+    TORCH_CHECK(embed_weight1_t->dim() == 2 && embed_weight1_t->size(0) == embed_in, "embed_weight1_t must be [C, H]");
+    embed_hidden = embed_weight1_t->size(1);
+    TORCH_CHECK(embed_weight2_t->dim() == 2 && embed_weight2_t->size(0) == embed_hidden &&
+                    embed_weight2_t->size(1) == E,
+                "embed_weight2_t must be [H, E]");
+    TORCH_CHECK(embed_bias1->numel() == embed_hidden && embed_bias2->numel() == E,
+                "the embedding biases must match its layers");
+    pein = edge_input->data_ptr<float>();
+    pew1 = embed_weight1_t->data_ptr<float>();
+    peb1 = embed_bias1->data_ptr<float>();
+    pew2 = embed_weight2_t->data_ptr<float>();
+    peb2 = embed_bias2->data_ptr<float>();
+  }
   at::Tensor context = at::empty({Bt, R, H, D}, edge.options());
   at::Tensor weight_sum = at::empty({Bt, R, H, 1}, edge.options());
   float* pe = edge.data_ptr<float>();
@@ -604,7 +604,7 @@ std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
               e2 = static_cast<float>(edge_eps);
   const bool eight_heads = H == kHeads && D % kContextChannels == 0;
   parallel_chunks(Bt * R, 4, [&](ChunkQueue& queue) {
-    std::vector<float> memory(N * D), updated(update ? N * E : 0);
+    std::vector<float> memory(N * D), updated(update ? N * E : 0), hidden(embed ? N * embed_hidden : 0);
     std::vector<float> scratch(eight_heads ? 0 : N * H + 2 * H);
     std::vector<heads_t> head_weights(eight_heads ? N : 0);
     std::vector<int64_t> keys(eight_heads ? N : 0);
@@ -613,11 +613,16 @@ std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
         const int64_t b = row / R;
         float* edges = pe + row * N * E;
         float* mem = memory.data();
+        if (embed) {  // the row's edges from their inputs, by the edge MLP, straight into the cache
+          row_product(pein + row * N * embed_in, N, embed_in, pew1, embed_hidden, peb1, hidden.data());
+          for (float& v : hidden) v = gelu(v);
+          row_product(hidden.data(), N, embed_hidden, pew2, E, peb2, edges);
+        }
         row_product(edges, N, E, pm, D, nullptr, mem);
         // While the memories are normalised, ask for the next row's edges (into L2): the product reads
         // its input in a pattern the hardware prefetcher follows only partly (7 % faster per block).
         const char* next = reinterpret_cast<const char*>(edges + N * E);
-        const int64_t next_bytes = row + 1 < end ? N * E * static_cast<int64_t>(sizeof(float)) : 0;
+        const int64_t next_bytes = row + 1 < end && !embed ? N * E * static_cast<int64_t>(sizeof(float)) : 0;
         const int64_t per_key = (next_bytes + N - 1) / N;
         for (int64_t n = 0; n < N; ++n) {
           for (int64_t offset = n * per_key; offset < std::min((n + 1) * per_key, next_bytes); offset += 64)
@@ -790,7 +795,6 @@ at::Tensor mamba_mixer(const at::Tensor& hidden, const at::Tensor& valid, const 
 TORCH_LIBRARY(polaris_cpu, m) {
   m.def("gelu(Tensor x) -> Tensor", &gelu_tensor);
   m.def("few_rows_linear(Tensor x, Tensor weight, Tensor? bias, bool apply_gelu) -> Tensor", &few_rows_linear);
-  m.def("mlp_gelu(Tensor x, Tensor weight1_t, Tensor bias1, Tensor weight2_t, Tensor bias2) -> Tensor", &mlp_gelu);
   m.def("pointnet_pool(Tensor points, Tensor w_in_t, Tensor b_in, Tensor norm1_weight, Tensor norm1_bias, float eps1, "
         "Tensor w_stack_t, Tensor b_stack, Tensor w_pool_t, Tensor b_element, Tensor norm2_weight, Tensor norm2_bias, "
         "float eps2, Tensor w_out_t, Tensor b_out) -> Tensor",
@@ -802,6 +806,8 @@ TORCH_LIBRARY(polaris_cpu, m) {
   m.def("relative_layer_rows_(Tensor(a!) edge, Tensor memory_weight_t, Tensor key_term, Tensor query_term, "
         "Tensor memory_norm_weight, Tensor memory_norm_bias, float memory_eps, Tensor q_mem, Tensor key_valid, "
         "Tensor? update_weight_t, Tensor? update_bias, Tensor? update_norm_weight, Tensor? update_norm_bias, "
-        "float update_eps, Tensor? edge_norm_weight, Tensor? edge_norm_bias, float edge_eps) -> (Tensor, Tensor)",
+        "float update_eps, Tensor? edge_norm_weight, Tensor? edge_norm_bias, float edge_eps, Tensor? edge_input=None, "
+        "Tensor? embed_weight1_t=None, Tensor? embed_bias1=None, Tensor? embed_weight2_t=None, "
+        "Tensor? embed_bias2=None) -> (Tensor, Tensor)",
         &relative_layer_rows_);
 }

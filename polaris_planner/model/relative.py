@@ -77,12 +77,16 @@ class RelativeAttentionLayer(nn.Module):
         self.attn_dropout = dropout
 
     def forward(
-        self, query: Tensor, key: Tensor, edges: List[Tensor], blocks: List[slice], key_valid: Optional[Tensor]
+        self, query: Tensor, key: Tensor, edges: List[Tensor], blocks: List[slice], key_valid: Optional[Tensor],
+        edge_embed: Optional[nn.Sequential] = None,
     ) -> Tuple[Tensor, List[Tensor]]:
-        """query (B, Q, D), key (B, N, D), edges: blocks (B, rows, N, E) matching `blocks`.
+        """query (B, Q, D), key (B, N, D), edges: blocks (B, rows, N, E) matching `blocks`; with
+        `edge_embed` (the transformer's edge MLP, for its first layer) the blocks are the edge inputs
+        (B, rows, N, C), which the layer embeds first.
 
         Returns updated queries (B, Q, D) and the updated edge blocks (the inputs when not updating). At
-        CPU inference the updated edges are written over the input blocks, which are then returned.
+        CPU inference the edges are embedded row by row inside the kernel pass, and the updated edges
+        are written over the input blocks, which are then returned.
         """
         b, q_len, d = query.shape
         h, dh = self.num_heads, d // self.num_heads
@@ -98,10 +102,12 @@ class RelativeAttentionLayer(nn.Module):
         q_mem = torch.bmm(q.transpose(0, 1), w_k.view(h, dh, d)).transpose(0, 1).reshape(b, q_len, h, d)
         kernels = fused_inference(query, key, *edges)
         if kernels is None:
+            if edge_embed is not None:
+                edges = [edge_embed(edge_input) for edge_input in edges]
             contexts, weight_sums, edges = self._pair_blocks(edges, blocks, key_term, query_term, q_mem, key_valid)
         else:
-            contexts, weight_sums = self._pair_blocks_fused(kernels, edges, blocks, key_term, query_term, q_mem,
-                                                            key_valid)
+            contexts, weight_sums, edges = self._pair_blocks_fused(kernels, edges, blocks, key_term, query_term,
+                                                                   q_mem, key_valid, edge_embed)
         # Value projection after the weighted sum (exact: it is linear); its bias scales with the
         # total weight, which is 1 except under attention dropout.
         context = torch.cat(contexts, dim=1).view(b * q_len, h, d).transpose(0, 1)
@@ -137,11 +143,11 @@ class RelativeAttentionLayer(nn.Module):
 
     def _pair_blocks_fused(
         self, kernels: Any, edges: List[Tensor], blocks: List[slice], key_term: Tensor, query_term: Tensor,
-        q_mem: Tensor, key_valid: Optional[Tensor],
-    ) -> Tuple[List[Tensor], List[Tensor]]:
+        q_mem: Tensor, key_valid: Optional[Tensor], edge_embed: Optional[nn.Sequential],
+    ) -> Tuple[List[Tensor], List[Tensor], List[Tensor]]:
         """`_pair_blocks` for inference in one kernel pass per block (`relative_layer_rows_`): each query
-        row's products, memories, attention and edge update run while the row is in cache, and the
-        updated edges are written over the old ones."""
+        row's edge embedding (with `edge_embed`), products, memories, attention and edge update run
+        while the row is in cache, and the updated edges are written over the old ones."""
         valid = key_term.new_ones(key_term.shape[:2], dtype=torch.bool) if key_valid is None else key_valid.contiguous()
         memory_norm = self.proj_memory[1]
         memory_weight_t, update_weight_t = derived_weights(self, self._transposed_pair_weights)
@@ -150,16 +156,27 @@ class RelativeAttentionLayer(nn.Module):
             norm = self.proj_edge[1]
             update = (update_weight_t, self.proj_edge[0].bias, norm.weight, norm.bias, norm.eps,
                       self.norm_edge.weight, self.norm_edge.bias, self.norm_edge.eps)
+        embed: Tuple[Any, ...] = ()
+        if edge_embed is not None:
+            first, last = edge_embed[0], edge_embed[2]
+            first_t, last_t = derived_weights(
+                edge_embed, lambda: (first.weight.t().contiguous(), last.weight.t().contiguous())
+            )
+            embed = (first_t, first.bias, last_t, last.bias)
         key_term = key_term.contiguous()
-        contexts, weight_sums = [], []
+        contexts, weight_sums, out_edges = [], [], []
         for rows, edge in zip(blocks, edges):
+            edge_input = None
+            if embed:
+                edge_input, edge = edge.contiguous(), edge.new_empty(edge.shape[:-1] + (self.edge_dim,))
             context, weight_sum = kernels.relative_layer_rows_(
                 edge, memory_weight_t, key_term, query_term[:, rows].contiguous(), memory_norm.weight,
-                memory_norm.bias, memory_norm.eps, q_mem[:, rows].contiguous(), valid, *update,
+                memory_norm.bias, memory_norm.eps, q_mem[:, rows].contiguous(), valid, *update, edge_input, *embed,
             )
             contexts.append(context)
             weight_sums.append(weight_sum)
-        return contexts, weight_sums
+            out_edges.append(edge)
+        return contexts, weight_sums, out_edges
 
     def _transposed_pair_weights(self) -> Tuple[Tensor, Optional[Tensor]]:
         """The edge projection's and edge update's weights as the kernels' products take them."""
@@ -200,19 +217,8 @@ class RelativeTransformer(nn.Module):
         the queries' updates layer by layer); edge_input (B, Q, N, E); key_valid (B, N) bool."""
         b, q_len, n, _ = edge_input.shape
         blocks = row_blocks(b, q_len, n)
-        edges = [self._embed_edges(edge_input[:, rows]) for rows in blocks]
-        for layer in self.layers:
-            query, edges = layer(query, query if key is None else key, edges, blocks, key_valid)
+        edges = [edge_input[:, rows] for rows in blocks]  # embedded by the first layer
+        for index, layer in enumerate(self.layers):
+            query, edges = layer(query, query if key is None else key, edges, blocks, key_valid,
+                                 edge_embed=self.edge_embed if index == 0 else None)
         return query
-
-    def _embed_edges(self, edge_input: Tensor) -> Tensor:
-        """The edge MLP; at CPU inference in one kernel pass (`mlp_gelu`: its hidden layer never leaves
-        the cache)."""
-        kernels = fused_inference(edge_input)
-        if kernels is None:
-            return self.edge_embed(edge_input)
-        first, last = self.edge_embed[0], self.edge_embed[2]
-        first_t, last_t = derived_weights(
-            self.edge_embed, lambda: (first.weight.t().contiguous(), last.weight.t().contiguous())
-        )
-        return kernels.mlp_gelu(edge_input.contiguous(), first_t, first.bias, last_t, last.bias)

@@ -88,11 +88,11 @@ def _layer_inputs(batch: int, rows: int, keys: int, dim: int, edge_dim: int, hea
     return p
 
 
-def _run_layer_rows(p: dict, edge: torch.Tensor):
+def _run_layer_rows(p: dict, edge: torch.Tensor, edge_input: torch.Tensor | None = None, embed: tuple = ()):
     update = ((p["w_update"].t().contiguous(), p["b_update"], p["update_norm_w"], p["update_norm_b"], 1e-5,
                p["edge_norm_w"], p["edge_norm_b"], 1e-6) if "w_update" in p else (None, None, None, None, 0.0, None, None, 0.0))
     return OPS.relative_layer_rows_(edge, p["w_memory"].t().contiguous(), p["key_term"], p["query_term"], p["norm_w"],
-                                    p["norm_b"], 1e-5, p["q_mem"], p["valid"], *update)
+                                    p["norm_b"], 1e-5, p["q_mem"], p["valid"], *update, edge_input, *embed)
 
 
 @needs_kernels
@@ -272,17 +272,25 @@ def test_few_rows_linear_matches_linear(rows: int) -> None:
 
 
 @needs_kernels
-@pytest.mark.parametrize("in_dim, hidden, out_dim", [(5, 128, 128), (3, 40, 24)])
-def test_mlp_gelu_matches_the_mlp(in_dim: int, hidden: int, out_dim: int) -> None:
-    """The edge MLP's kernel, over more rows than one block (48) and with widths off the tile sizes."""
+@pytest.mark.parametrize("in_dim, hidden", [(5, 128), (3, 40)])
+def test_relative_layer_rows_embeds_the_edges_like_the_mlp(in_dim: int, hidden: int) -> None:
+    """With the edge inputs and the edge MLP's weights, the kernel computes each row's edges itself:
+    the same context and updated edges as when given the MLP's output (more keys than one 48-row
+    product block; widths off the tile sizes in the second case)."""
     torch.manual_seed(5)
-    net = mlp(in_dim, hidden, out_dim)
-    x = torch.randn(2, 61, in_dim) * 3.0
+    p = _layer_inputs(2, 3, 61, 32, 24, 8, update=True, seed=7)
+    net = mlp(in_dim, hidden, 24)
+    edge_input = torch.randn(2, 3, 61, in_dim) * 3.0
     with torch.no_grad():
-        got = OPS.mlp_gelu(x, net[0].weight.t().contiguous(), net[0].bias, net[2].weight.t().contiguous(), net[2].bias)
-        torch.testing.assert_close(got, net(x), rtol=1e-5, atol=1e-5)
-        with pytest.raises(RuntimeError, match="weights must be"):
-            OPS.mlp_gelu(x, net[2].weight, net[0].bias, net[2].weight, net[2].bias)
+        embedded = net(edge_input)
+    expected_context, _ = _run_layer_rows(p, embedded)
+    edge = torch.empty_like(embedded)
+    context, _ = _run_layer_rows(p, edge, edge_input, (net[0].weight.t().contiguous(), net[0].bias,
+                                                       net[2].weight.t().contiguous(), net[2].bias))
+    torch.testing.assert_close(context, expected_context, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(edge, embedded, rtol=1e-5, atol=2e-5)
+    with pytest.raises(RuntimeError, match="needs both layers"):
+        _run_layer_rows(p, edge, edge_input, (net[0].weight.t().contiguous(), net[0].bias, None, None))
 
 
 @needs_kernels
