@@ -20,8 +20,9 @@ Every pair-sized step of a layer depends only on its query row, so the pairs are
 of query rows (`ROW_BLOCK_PAIRS` pairs each) and the edges are kept as a list of such blocks: each
 block's temporaries (~4 MB) stay in cache and are recycled by the allocator, instead of
 10-50 MB tensors that are page-faulted afresh on every call (what made batch 8 slower per sample).
-At CPU inference the compiled kernels go further, one query row at a time: its products, memories,
-attention and edge update run in cache, and the updated edges are written over the old ones.
+At CPU inference the compiled kernels go further, one query row at a time: its edge embedding (first
+layer), products, memories, attention and edge update run in cache, and the updated edges are written
+over the old ones.
 Parameter names and shapes are those of a plain implementation (`proj_memory.0`, `multihead_attn.*`).
 """
 
