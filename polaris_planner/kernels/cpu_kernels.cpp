@@ -155,12 +155,11 @@ inline void add_layer_norm_gelu_row(float* v, const float* kv, const float* qv, 
   for (int64_t c = 0; c < D; ++c) v[c] = gelu((v[c] - mean) * rstd * w[c] + b[c]);
 }
 
-// out <- LayerNorm_2(residual + GELU(LayerNorm_1(x + bias))) for one row of D values, the residual edge
-// update; x is overwritten, and out may be x or residual (each is read in full before out is written).
-inline void edge_update_row(float* x, const float* bias, const float* residual, const float* w1, const float* b1,
-                            float e1, const float* w2, const float* b2, float e2, int64_t D, float* out) {
-  if (bias)
-    for (int64_t c = 0; c < D; ++c) x[c] += bias[c];
+// out <- LayerNorm_2(residual + GELU(LayerNorm_1(x))) for one row of D values, the residual edge update
+// (x is the update product with its bias); x is overwritten, and out may be x or residual (each is read
+// in full before out is written).
+inline void edge_update_row(float* x, const float* residual, const float* w1, const float* b1, float e1,
+                            const float* w2, const float* b2, float e2, int64_t D, float* out) {
   float mean, rstd;
   row_moments(x, D, e1, mean, rstd);
   for (int64_t c = 0; c < D; ++c) x[c] = residual[c] + gelu((x[c] - mean) * rstd * w1[c] + b1[c]);
@@ -353,38 +352,46 @@ inline void product_tail(int64_t rows, const float* a, int64_t lda, const float*
   }
 }
 
-// Rows [0, rows) of C's V-vector column panel at `col`.
+// Rows [0, rows) of C's V-vector column panel at `col`; A's rows lda floats apart.
 template <int V>
-inline void product_panel(const float* a, int64_t rows, int64_t K, const float* b, int64_t n, const float* bias,
-                          int64_t col, float* c) {
+inline void product_panel(const float* a, int64_t lda, int64_t rows, int64_t K, const float* b, int64_t n,
+                          const float* bias, int64_t col, float* c) {
   const float* panel_bias = bias ? bias + col : nullptr;
   int64_t m = 0;
   for (; m + kTileRows <= rows; m += kTileRows)
-    product_tile<kTileRows, V>(a + m * K, K, b + col, n, K, panel_bias, c + m * n + col, n);
-  product_tail<V>(rows - m, a + m * K, K, b + col, n, K, panel_bias, c + m * n + col, n);
+    product_tile<kTileRows, V>(a + m * lda, lda, b + col, n, K, panel_bias, c + m * n + col, n);
+  product_tail<V>(rows - m, a + m * lda, lda, b + col, n, K, panel_bias, c + m * n + col, n);
 }
 
-// C [M, n] = A [M, K] B [K, n] (+ bias [n] when given), B the transposed weight: blocks of kBlockRows
-// rows, so that a block of A stays in L1 while every column panel (kTileVectors vectors, then single
-// vectors, then a scalar tail) passes over it, with all of B in L2.
+// C [M, n] = A [M, K] B [K, n] (+ bias [n] when given), B the transposed weight, A's rows lda floats
+// apart (the first K of each are read): blocks of kBlockRows rows, so that a block of A stays in L1
+// while every column panel (kTileVectors vectors, then single vectors, then a scalar tail) passes over
+// it, with all of B in L2.
 constexpr int64_t kBlockRows = 8 * kTileRows;
 
-void row_product(const float* a, int64_t M, int64_t K, const float* b, int64_t n, const float* bias, float* c) {
+void row_product(const float* a, int64_t lda, int64_t M, int64_t K, const float* b, int64_t n, const float* bias,
+                 float* c) {
   for (int64_t m0 = 0; m0 < M; m0 += kBlockRows) {
     const int64_t rows = std::min(kBlockRows, M - m0);
-    const float* block = a + m0 * K;
+    const float* block = a + m0 * lda;
     float* out = c + m0 * n;
     int64_t col = 0;
     for (; col + kTileVectors * kLanes <= n; col += kTileVectors * kLanes)
-      product_panel<kTileVectors>(block, rows, K, b, n, bias, col, out);
-    for (; col + kLanes <= n; col += kLanes) product_panel<1>(block, rows, K, b, n, bias, col, out);
+      product_panel<kTileVectors>(block, lda, rows, K, b, n, bias, col, out);
+    for (; col + kLanes <= n; col += kLanes) product_panel<1>(block, lda, rows, K, b, n, bias, col, out);
     for (; col < n; ++col)
       for (int64_t m = 0; m < rows; ++m) {
         float sum = bias ? bias[col] : 0.0f;
-        for (int64_t k = 0; k < K; ++k) sum += block[m * K + k] * b[k * n + col];
+        for (int64_t k = 0; k < K; ++k) sum += block[m * lda + k] * b[k * n + col];
         out[m * n + col] = sum;
       }
   }
+}
+
+// `row_product` over contiguous rows of A.
+inline void row_product(const float* a, int64_t M, int64_t K, const float* b, int64_t n, const float* bias,
+                        float* c) {
+  row_product(a, K, M, K, b, n, bias, c);
 }
 
 // A PointNet over map elements, element by element with every intermediate in cache (see
@@ -440,10 +447,7 @@ at::Tensor pointnet_pool(const at::Tensor& points, const at::Tensor& w_in_t, con
         row_product(pooled.data(), 1, H2, ppool, H2, belem, element.data());
         for (int64_t p = 0; p < P; ++p)
           add_layer_norm_gelu_row(ht.data() + p * 2 * H2 + H2, element.data(), nullptr, w2, b2, H2, e2);
-        // the per-point terms as rows of stride 2 H2: gather them for the output product
-        for (int64_t p = 0; p < P; ++p)
-          std::copy(ht.begin() + p * 2 * H2 + H2, ht.begin() + (p + 1) * 2 * H2, ht.begin() + p * H2);
-        row_product(ht.data(), P, H2, pout, n, bout, y.data());
+        row_product(ht.data() + H2, 2 * H2, P, H2, pout, n, bout, y.data());  // the per-point terms in place
         float* o = po + el * n;
         std::copy(y.begin(), y.begin() + n, o);
         for (int64_t p = 1; p < P; ++p)
@@ -638,8 +642,7 @@ std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
         if (!update) continue;
         row_product(mem, N, D, pu, E, pub, updated.data());
         for (int64_t n = 0; n < N; ++n)
-          edge_update_row(updated.data() + n * E, nullptr, edges + n * E, pw1, pb1, e1, pw2, pb2, e2, E,
-                          edges + n * E);
+          edge_update_row(updated.data() + n * E, edges + n * E, pw1, pb1, e1, pw2, pb2, e2, E, edges + n * E);
       }
   });
   return {context, weight_sum};
@@ -714,7 +717,7 @@ at::Tensor mamba_mixer(const at::Tensor& hidden, const at::Tensor& valid, const 
   const bool* pv = valid.data_ptr<bool>();
   float* po = out.data_ptr<float>();
   parallel_chunks(B, 2, [&](ChunkQueue& queue) {
-    std::vector<float> xz(L * 2 * d), u(L * d), x_dbl(L * width), dt_in(L * R), dt(L * d), y(L * d);
+    std::vector<float> xz(L * 2 * d), u(L * d), x_dbl(L * width), dt(L * d), y(L * d);
     std::vector<float> state(N * d);
     std::vector<float> delta(d), dx(d), step_out(d);
     for (int64_t begin, end; queue.take(begin, end);)
@@ -738,8 +741,8 @@ at::Tensor mamba_mixer(const at::Tensor& hidden, const at::Tensor& valid, const 
             for (int64_t c = 0; c < d; ++c) ut[c] = silu(ut[c]);
           }
           row_product(u.data(), L, d, pxw + k * d * width, width, nullptr, x_dbl.data());
-          for (int64_t t = 0; t < L; ++t) std::copy_n(x_dbl.data() + t * width, R, dt_in.data() + t * R);
-          row_product(dt_in.data(), L, R, pdw + k * R * d, d, pdb + k * d, dt.data());
+          // dt from x_dbl's first R columns, read in place
+          row_product(x_dbl.data(), width, L, R, pdw + k * R * d, d, pdb + k * d, dt.data());
           std::fill(state.begin(), state.end(), 0.0f);
           const float *Ak = pA + k * N * d, *Dk = pD + k * d;
           for (int64_t t = 0; t < L; ++t) {
