@@ -1,8 +1,14 @@
 """The configs ship as package data: `pkg://polaris_planner.config` composes from a built wheel and from an
-editable install, each in a scratch virtual environment (no devkit needed; no dependency is installed)."""
+editable install, each in a scratch virtual environment (no devkit needed; no dependency is installed).
+
+The scratch environment borrows the dependencies (hydra) from the site-packages folders of the
+interpreter running the tests, wherever they live: the base interpreter's, a virtual environment's, or
+both (a venv with system site packages). Only the folders are added, not their `.pth` files, so an
+editable install of the checkout in the test's own environment cannot shadow the scratch install."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -46,9 +52,19 @@ def _pip(*args: str) -> None:
     subprocess.run([sys.executable, "-m", "pip", "--disable-pip-version-check", *args], check=True, capture_output=True)
 
 
+def _dependency_folders() -> list:
+    """The running interpreter's site-packages folders, in its own order."""
+    return [entry for entry in sys.path if os.path.basename(entry) in ("site-packages", "dist-packages")]
+
+
 def _scratch_python(path: Path) -> Path:
-    venv.EnvBuilder(system_site_packages=True, with_pip=False).create(path)
-    return path / "bin" / "python"
+    """A bare virtual environment that sees this interpreter's installed packages after its own."""
+    venv.EnvBuilder(system_site_packages=False, with_pip=False).create(path)
+    python = path / "bin" / "python"
+    own = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                         check=True, capture_output=True, text=True).stdout.strip()
+    (Path(own) / "_test_dependencies.pth").write_text("\n".join(_dependency_folders()) + "\n")
+    return python
 
 
 @pytest.mark.parametrize("mode", ["wheel", "editable"])
