@@ -7,7 +7,8 @@ accelerations or route exist in AV2, and the builder derives or defaults each of
     python scripts/convert_av2_scenario.py /path/to/<scenario_id> OUT_DIR [--recompute-centerlines]
 
 Assumptions: the AV track ("AV") is the ego and its position is the rear axle (AV2's ego-vehicle
-frame origin); other positions are box centres; AV2 velocities are global.
+frame origin); other positions are box centres; AV2 velocities are global. The table is read with the
+package's pyarrow reader (`polaris_planner.av2.reader`); the map's own JSON gives the lanes' centerlines.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
 import numpy as np
-import pandas as pd
 
+from polaris_planner.av2.reader import Av2Tracks, read_scenario_table, scenario_files
 from polaris_planner.scene import ScenarioBuilder, save_scenario
 from polaris_planner.scene.kinematics import global_to_body
 from polaris_planner.scene.schema import Scenario, TrackType
@@ -75,33 +76,31 @@ def _add_map(builder: ScenarioBuilder, archive: Dict, recompute_centerlines: boo
         builder.add_crosswalk(f"crosswalk_{crossing_id}", outline)
 
 
-def _add_agents(builder: ScenarioBuilder, frame: pd.DataFrame, steps: int) -> None:
-    for track_id, rows in frame.groupby("track_id", sort=True):
-        pose = np.full((steps, 3), np.nan)
-        velocity = np.full((steps, 2), np.nan)
-        index = rows["timestep"].to_numpy()
-        pose[index] = rows[["position_x", "position_y", "heading"]].to_numpy()
-        velocity[index] = rows[["velocity_x", "velocity_y"]].to_numpy()
+def _add_agents(builder: ScenarioBuilder, tracks: Av2Tracks) -> None:
+    for row, track_id in enumerate(tracks.track_ids):
+        valid = tracks.valid[row]
+        pose = np.full((len(valid), 3), np.nan)
+        velocity = np.full((len(valid), 2), np.nan)
+        pose[valid] = np.column_stack([tracks.position[row, valid], tracks.heading[row, valid]])
+        velocity[valid] = tracks.velocity[row, valid]
         if track_id == EGO_TRACK_ID:
-            if len(index) != steps:
-                raise ValueError(f"the AV track covers {len(index)} of {steps} steps; the ego must be present throughout")
+            if not valid.all():
+                raise ValueError(f"the AV track covers {int(valid.sum())} of {len(valid)} steps; the ego must be present throughout")
             builder.set_ego(pose, velocity=global_to_body(velocity, pose[:, 2]))
         else:
-            kind = AV2_TYPES.get(rows["object_type"].iloc[0], TrackType.STATIC_OBJECT)
-            builder.add_track(str(track_id), kind, None, pose, velocity=velocity)
+            kind = AV2_TYPES.get(tracks.object_types[row], TrackType.STATIC_OBJECT)
+            builder.add_track(track_id, kind, None, pose, velocity=velocity)
 
 
 def convert_av2_scenario(scenario_dir: Path, recompute_centerlines: bool = False) -> Scenario:
     """One AV2 scenario folder (scenario_<id>.parquet + log_map_archive_<id>.json) -> a short-log Scenario."""
-    scenario_id = scenario_dir.name
-    frame = pd.read_parquet(scenario_dir / f"scenario_{scenario_id}.parquet")
-    archive = json.loads((scenario_dir / f"log_map_archive_{scenario_id}.json").read_text())
-    steps = int(frame["num_timestamps"].iloc[0])
-    first_us = int(round(float(frame["start_timestamp"].iloc[0]) / 1000.0))  # ns (stored as float64) -> us
-    city = str(frame["city"].iloc[0])
-    builder = ScenarioBuilder(scenario_id, "unknown", scenario_id, f"av2-{city}", source="argoverse2")
-    builder.set_timestamps(first_us + AV2_STEP_US * np.arange(steps), AV2_CURRENT_STEP)
-    _add_agents(builder, frame, steps)
+    table_path, map_path = scenario_files(scenario_dir)
+    recorded = read_scenario_table(table_path)
+    archive = json.loads(map_path.read_text())
+    first_us = int(round(recorded.start_timestamp_ns / 1000.0))  # ns -> us
+    builder = ScenarioBuilder(recorded.scenario_id, "unknown", recorded.scenario_id, f"av2-{recorded.city}", source="argoverse2")
+    builder.set_timestamps(first_us + AV2_STEP_US * np.arange(recorded.num_steps), AV2_CURRENT_STEP)
+    _add_agents(builder, recorded.tracks)
     _add_map(builder, archive, recompute_centerlines)
     return builder.build(require_simulation_length=False)
 

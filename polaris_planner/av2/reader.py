@@ -35,7 +35,7 @@ TRACK_COLUMNS: Tuple[str, ...] = (
     "velocity_x",
     "velocity_y",
 )
-SCENARIO_COLUMNS: Tuple[str, ...] = ("scenario_id", "num_timestamps", "focal_track_id", "city")
+SCENARIO_COLUMNS: Tuple[str, ...] = ("scenario_id", "num_timestamps", "focal_track_id", "city", "start_timestamp")
 
 
 class Av2FormatError(ValueError):
@@ -115,6 +115,7 @@ class Av2Scenario:
     num_steps: int
     tracks: Av2Tracks
     map: Av2Map
+    start_timestamp_ns: int  # of step 0 (the file stores nanoseconds as float64)
 
     @property
     def focal_index(self) -> int:
@@ -166,6 +167,7 @@ def read_scenario_table(path: Path | str) -> Av2Scenario:
     num_steps = int(_single_value(columns, "num_timestamps", path))
     focal_track_id = str(_single_value(columns, "focal_track_id", path))
     city = str(_single_value(columns, "city", path))
+    start_timestamp_ns = int(round(float(_single_value(columns, "start_timestamp", path))))
 
     track_ids, row_track = np.unique(columns["track_id"].astype(str), return_inverse=True)
     # Keep the order in which tracks first appear in the file (the order AV2's own loader uses).
@@ -220,6 +222,7 @@ def read_scenario_table(path: Path | str) -> Av2Scenario:
         num_steps=num_steps,
         tracks=tracks,
         map=Av2Map([], [], []),
+        start_timestamp_ns=start_timestamp_ns,
     )
 
 

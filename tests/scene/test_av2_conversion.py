@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 from polaris_planner.scene import ScenarioFormatError, load_scenario, save_scenario, scenario_differences
@@ -17,7 +18,6 @@ AV2_ROOT = REPO_ROOT.parent / "shared" / "data" / "av2_forecasting"
 SCENARIO_DIRS = sorted(path for path in AV2_ROOT.glob("*") if path.is_dir()) if AV2_ROOT.is_dir() else []
 
 pytestmark = pytest.mark.skipif(not SCENARIO_DIRS, reason=f"no Argoverse 2 scenario folder under {AV2_ROOT} (the shared data is absent)")
-pd = pytest.importorskip("pandas")
 
 
 def _converter():
@@ -51,16 +51,20 @@ def test_converted_log_saves_loads_and_validates_as_a_short_log(scenario, tmp_pa
 
 
 def test_converted_log_keeps_the_recorded_content(converter, scenario, scenario_dir):
-    frame = pd.read_parquet(scenario_dir / f"scenario_{scenario_dir.name}.parquet")
+    """Checked against the file's raw columns (pyarrow), not through the reader the converter uses."""
+    table = pq.read_table(scenario_dir / f"scenario_{scenario_dir.name}.parquet").to_pydict()
     archive = json.loads((scenario_dir / f"log_map_archive_{scenario_dir.name}.json").read_text())
-    steps = int(frame["num_timestamps"].iloc[0])
+    track_ids = np.array(table["track_id"])
+    steps = int(table["num_timestamps"][0])
     assert scenario.num_steps == steps and scenario.start_index == converter.AV2_CURRENT_STEP
-    assert int(scenario.timestamps_us[0]) == round(float(frame["start_timestamp"].iloc[0]) / 1000.0)
-    assert scenario.tracks.count == frame["track_id"].nunique() - 1  # the AV became the ego
-    assert scenario.tracks.valid.sum() == len(frame) - steps
-    ego_rows = frame[frame["track_id"] == converter.EGO_TRACK_ID].sort_values("timestep")
-    np.testing.assert_array_equal(scenario.ego.pose[:, :2], ego_rows[["position_x", "position_y"]].to_numpy())
-    speed = np.hypot(ego_rows["velocity_x"], ego_rows["velocity_y"]).to_numpy()
+    assert int(scenario.timestamps_us[0]) == round(float(table["start_timestamp"][0]) / 1000.0)
+    assert scenario.tracks.count == len(set(table["track_id"])) - 1  # the AV became the ego
+    assert scenario.tracks.valid.sum() == len(track_ids) - steps
+    ego = track_ids == converter.EGO_TRACK_ID
+    order = np.argsort(np.array(table["timestep"])[ego])
+    ego_xy = np.column_stack([np.array(table["position_x"])[ego], np.array(table["position_y"])[ego]])[order]
+    np.testing.assert_array_equal(scenario.ego.pose[:, :2], ego_xy)
+    speed = np.hypot(np.array(table["velocity_x"])[ego], np.array(table["velocity_y"])[ego])[order]
     np.testing.assert_allclose(np.hypot(*scenario.ego.velocity.T), speed, rtol=1e-12)
     drivable = [s for s in archive["lane_segments"].values() if s["lane_type"] in converter.DRIVABLE_LANE_TYPES]
     assert len(scenario.map.lanes) == len(drivable)
