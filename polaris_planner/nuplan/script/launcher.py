@@ -48,8 +48,9 @@ class EntryPoint:
     default_overrides: Tuple[Tuple[str, str], ...] = ()  # (group, value) added when the user sets none
 
 
+# The devkit's run_simulation with failed simulations scored 0 (FailedSimulationCallback).
 SIMULATION = EntryPoint(
-    "nuplan.planning.script.run_simulation",
+    "polaris_planner.nuplan.planning.script.run_simulation",
     ("pkg://tuplan_garage.planning.script.config.common", "pkg://tuplan_garage.planning.script.config.simulation"),
 )
 # The devkit's run_training composes and caches fine but its build_trainer fails with any installable

@@ -1,0 +1,1 @@
+"""Scores read from the devkit's simulation reports."""
