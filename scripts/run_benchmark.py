@@ -5,8 +5,11 @@
 
 Scenarios are generated once into `<out>/scenarios` (or read from --scenario-dir) and every challenge
 runs the devkit's own `run_simulation` (through `nuplan_run_simulation`) with all planners at once.
-Printed: planner x challenge final scores, per-metric means, every failed simulation with the error
-message from the devkit's runner report, and wall times. `--json` prints one JSON object instead.
+Printed: planner x challenge final scores over the same scenarios for every planner, a failed
+simulation scoring 0 (`run_scores.score_run`), with the devkit aggregator's own final score beside
+where it differs and each planner's count of failed simulations; per-metric means over succeeded
+simulations; every failed simulation with the error message from the devkit's runner report; wall
+times. `--json` prints one JSON object instead (both scores per planner and challenge).
 Extra planners that are not config names can be given as Hydra overrides, e.g.
     --override '+planner.braking_planner._target_=polaris_planner.nuplan.braking_planner.BrakingPlanner'
 """
@@ -22,12 +25,15 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import TYPE_CHECKING, Dict, List, Optional, Sequence
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from tqdm import tqdm  # noqa: E402
+
+if TYPE_CHECKING:  # pandas comes with the devkit, which main() checks for first
+    from polaris_planner.nuplan.planning.metrics.run_scores import PlannerRunScore
 
 logger = logging.getLogger("run_benchmark")
 
@@ -44,7 +50,7 @@ class ChallengeResult:
     wall_s: float
     returncode: int
     output_dir: str
-    final_scores: Dict[str, float] = field(default_factory=dict)  # planner -> final score
+    scores: Dict[str, PlannerRunScore] = field(default_factory=dict)  # planner -> final scores, failures
     metric_means: Dict[str, Dict[str, float]] = field(default_factory=dict)  # planner -> metric -> mean
     simulations: int = 0
     failures: List[Dict[str, str]] = field(default_factory=list)  # scenario, planner, error
@@ -88,7 +94,7 @@ def run_challenge(
         f"group={out / 'exp'}",
         "experiment_name=benchmark",
         f"experiment_uid={uid}",
-        "main_callback=[time_callback,metric_file_callback,metric_aggregator_callback]",
+        "main_callback=[time_callback,metric_file_callback,metric_aggregator_callback]",  # + ours: failures scored 0
         *extra,
     ]
     env = dict(os.environ)
@@ -114,36 +120,49 @@ def run_challenge(
 def read_results(result: ChallengeResult, output_dir: Path, challenge: str) -> None:
     import pandas as pd
 
+    from polaris_planner.nuplan.planning.metrics.run_scores import per_scenario_rows, score_run, succeeded_simulations
+
     report_path = output_dir / "runner_report.parquet"
-    if report_path.is_file():
-        report = pd.read_parquet(report_path)
-        result.simulations = len(report)
-        for row in report[~report["succeeded"]].itertuples():
-            result.failures.append({"scenario": row.scenario_name, "planner": row.planner_name, "error": str(row.error_message)})
     tables = sorted((output_dir / "aggregator_metric").glob(f"{challenge}_weighted_average_metrics_*.parquet"))
+    if not report_path.is_file():
+        return
+    report = pd.read_parquet(report_path)
+    result.simulations = len(report)
+    for row in report[~report["succeeded"]].itertuples():
+        result.failures.append({"scenario": row.scenario_name, "planner": row.planner_name, "error": str(row.error_message)})
     if not tables:
         return
     frame = pd.read_parquet(tables[-1])
-    finals = frame[frame["scenario"] == "final_score"]
-    result.final_scores = {row.planner_name: float(row.score) for row in finals.itertuples()}
-    per_scenario = frame[frame["log_name"].notna()]
-    metrics = [c for c in frame.columns if c not in NON_METRIC_COLUMNS and per_scenario[c].notna().any()]
-    for planner, rows in per_scenario.groupby("planner_name"):
-        result.metric_means[planner] = {metric: float(rows[metric].astype(float).mean()) for metric in metrics}
-        result.metric_means[planner]["score"] = float(rows["score"].astype(float).mean())
+    result.scores = score_run(frame, report)
+    succeeded = succeeded_simulations(report)
+    rows = per_scenario_rows(frame)
+    rows = rows[[(s, p) in succeeded for s, p in zip(rows["scenario"], rows["planner_name"])]]
+    metrics = [c for c in frame.columns if c not in NON_METRIC_COLUMNS and rows[c].notna().any()]
+    for planner, planner_rows in rows.groupby("planner_name"):
+        result.metric_means[planner] = {metric: float(planner_rows[metric].astype(float).mean()) for metric in metrics}
+        result.metric_means[planner]["score"] = float(planner_rows["score"].astype(float).mean())
+
+
+def score_cells(score: Optional[PlannerRunScore]) -> str:
+    """One challenge's cells of a planner's row: our score, the devkit's where it differs, failures."""
+    if score is None:
+        return f"{'-':>8}{'':>9}{'-':>8}"
+    devkit = "" if not score.devkit_differs else ("-" if score.devkit_score is None else f"{score.devkit_score:.4f}")
+    return f"{score.score:>8.4f}{devkit:>9}{f'{score.failed}/{score.scenarios}':>8}"
 
 
 def print_table(results: List[ChallengeResult], scenarios: int, worker: str, total_s: float) -> None:
-    planners = sorted({p for r in results for p in r.final_scores} | {f["planner"] for r in results for f in r.failures})
+    planners = sorted({p for r in results for p in r.scores} | {f["planner"] for r in results for f in r.failures})
     print(f"\n{scenarios} procedural scenarios, worker={worker}")
-    header = f"{'planner':<22}" + "".join(f"{SHORT_NAMES[r.challenge]:>10}" for r in results)
+    print("final score over every scenario (a failed simulation scores 0); devkit: the devkit aggregator's")
+    print("final score where it differs (it averages the scenarios with metric rows); failed: failed simulations")
+    header = f"{'planner':<22}" + "".join(f"{SHORT_NAMES[r.challenge]:>8}{'devkit':>9}{'failed':>8}" for r in results)
     print(header)
     print("-" * len(header))
     for planner in planners:
-        cells = [r.final_scores.get(planner) for r in results]
-        print(f"{planner:<22}" + "".join(f"{c:>10.4f}" if c is not None else f"{'-':>10}" for c in cells))
+        print(f"{planner:<22}" + "".join(score_cells(r.scores.get(planner)) for r in results))
     for r in results:
-        print(f"\n{SHORT_NAMES[r.challenge]} ({r.challenge}): per-metric means over scenarios")
+        print(f"\n{SHORT_NAMES[r.challenge]} ({r.challenge}): per-metric means over succeeded simulations")
         metrics = sorted({m for means in r.metric_means.values() for m in means})
         if not metrics:
             print(f"  no metric table (exit code {r.returncode}); log tail:\n{r.log_tail}")
