@@ -37,6 +37,12 @@ def test_nuboard_defaults_to_our_builder_unless_given():
     assert "scenario_builder=polaris_synthetic" not in build_overrides([], SIMULATION, with_tuplan=False)
 
 
+def test_nuboard_gets_its_server_settings_group_once():
+    assert build_overrides([], NUBOARD, with_tuplan=False).count("+nuboard_server=default") == 1
+    assert build_overrides(["+nuboard_server=default"], NUBOARD, with_tuplan=False).count("+nuboard_server=default") == 1
+    assert not any("nuboard_server" in arg for arg in build_overrides([], SIMULATION, with_tuplan=False))
+
+
 def test_environment_defaults_only_fill_gaps():
     environ = {"NUPLAN_EXP_ROOT": "/somewhere"}
     applied = launcher.apply_environment_defaults(environ)

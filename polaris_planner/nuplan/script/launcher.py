@@ -1,8 +1,10 @@
 """Console scripts `nuplan_run_simulation`, `nuplan_run_training`, `nuplan_run_nuboard`.
 
-Simulation and nuBoard run the devkit's own Hydra entry points unchanged; training runs the project's
-(`polaris_planner.nuplan.planning.script.run_training`: the devkit's default_training config with a
-trainer that works on current Lightning). Each after two preparations:
+Each runs the project's Hydra entry point over the devkit's own config (`polaris_planner.nuplan.
+planning.script`): `run_simulation` is the devkit's simulation with failed simulations scored 0,
+`run_training` the devkit's default_training config with a trainer that works on current Lightning,
+`run_nuboard` the devkit's nuBoard served on 127.0.0.1 unless told otherwise. Each after two
+preparations:
 - the Hydra search path: ours (`pkg://polaris_planner.config`, or the checkout's config/ folder when
   the package is not installed) first, then any entries the user gave
   with `hydra.searchpath=[...]`, then the devkit's two entries (a command-line `hydra.searchpath`
@@ -45,7 +47,7 @@ class EntryPoint:
 
     module: str
     tuplan_search_path: Tuple[str, ...]
-    default_overrides: Tuple[Tuple[str, str], ...] = ()  # (group, value) added when the user sets none
+    default_overrides: Tuple[str, ...] = ()  # `[+]group=value`, added when the user sets no `group`
 
 
 # The devkit's run_simulation with failed simulations scored 0 (FailedSimulationCallback).
@@ -60,10 +62,11 @@ TRAINING = EntryPoint(
     ("pkg://tuplan_garage.planning.script.config.common", "pkg://tuplan_garage.planning.script.config.training"),
 )
 # nuBoard only needs a scenario builder for its map factory; ours also resolves nuPlan-free logs.
+# nuboard_server adds `host` (127.0.0.1) and `allowed_websocket_origins`, so plain overrides set them.
 NUBOARD = EntryPoint(
-    "nuplan.planning.script.run_nuboard",
+    "polaris_planner.nuplan.planning.script.run_nuboard",
     ("pkg://tuplan_garage.planning.script.config.common",),
-    default_overrides=(("scenario_builder", "polaris_synthetic"),),
+    default_overrides=("scenario_builder=polaris_synthetic", "+nuboard_server=default"),
 )
 
 
@@ -117,9 +120,10 @@ def build_overrides(args: Sequence[str], entry: EntryPoint, with_tuplan: bool) -
     if with_tuplan:
         entries += entry.tuplan_search_path
     unique = list(dict.fromkeys(entries))
-    for group, value in entry.default_overrides:
+    for default in entry.default_overrides:
+        group = default.lstrip("+").split("=", 1)[0]
         if not any(arg.lstrip("+~").startswith(f"{group}=") for arg in rest):
-            rest.append(f"{group}={value}")
+            rest.append(default)
     return [*rest, f"{SEARCH_PATH_OVERRIDE}[{','.join(unique)}]"]
 
 
@@ -159,5 +163,6 @@ def run_training() -> int:
 
 
 def run_nuboard() -> int:
-    """`nuplan_run_nuboard simulation_path=[...]` (scenario_builder defaults to polaris_synthetic)."""
+    """`nuplan_run_nuboard simulation_path=[...] [host=... allowed_websocket_origins=[...]]` (on 127.0.0.1,
+    scenario_builder polaris_synthetic, unless given)."""
     return launch(NUBOARD, sys.argv[1:], "nuplan_run_nuboard")
