@@ -1,4 +1,7 @@
-"""nuBoard's server listens on loopback by default and is exposed only when host and origins say so."""
+"""nuBoard's server listens on loopback by default and is exposed only when host and origins say so.
+
+The test only connects to loopback: what the server bound (its listening sockets) shows that no other
+address serves it, without sending traffic to any other address."""
 
 from __future__ import annotations
 
@@ -25,16 +28,6 @@ def _free_loopback_port() -> int:
         return probe.getsockname()[1]
 
 
-def _other_addresses():
-    """This machine's IPv4 addresses outside loopback (none on an isolated machine)."""
-    return [
-        address.address
-        for addresses in psutil.net_if_addrs().values()
-        for address in addresses
-        if address.family == socket.AF_INET and not address.address.startswith("127.")
-    ]
-
-
 def _listening(port: int):
     return {
         connection.laddr.ip
@@ -51,11 +44,7 @@ def test_the_default_server_listens_on_loopback_only():
         assert server.port == settings.port
         assert _listening(server.port) == {LOOPBACK}
         with socket.create_connection((LOOPBACK, server.port), timeout=2):
-            pass  # the kernel accepts on loopback
-        for address in _other_addresses():
-            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as outside:
-                outside.settimeout(2)
-                assert outside.connect_ex((address, server.port)) != 0, address
+            pass  # the kernel accepts on loopback; the listening set above shows no other address is bound
     finally:
         server.stop()
         io_loop.close(all_fds=True)
