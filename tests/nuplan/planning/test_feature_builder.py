@@ -14,10 +14,6 @@ pytest.importorskip("nuplan", reason=DEVKIT_REASON)
 
 from polaris_planner.contract import CONTRACT_VERSION, ContractError, MapElementType, TrafficLightState  # noqa: E402
 from polaris_planner.features.config import FeatureConfig  # noqa: E402
-from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.observations import (  # noqa: E402
-    TimeGrid,
-    history_slots,
-)
 from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.polaris_feature_builder import (  # noqa: E402
     PolarisFeatureBuilder,
 )
@@ -31,19 +27,6 @@ def _features(drive: Drive, last: int, builder=None, init=None, lights=None):
     builder = builder or PolarisFeatureBuilder(FEATURES)
     init = init or initialization(TinyMap())
     return builder.get_features_from_simulation(drive.planner_input(last, lights), init).sample()
-
-
-def test_history_slots_follow_timestamps_at_any_rate():
-    ten_hz = np.arange(22) * 100_000
-    assert history_slots(ten_hz, 21).tolist() == list(range(1, 22))
-    twenty_hz = np.arange(43) * 50_000
-    assert history_slots(twenty_hz, 21).tolist() == list(range(2, 43, 2))
-    short = np.arange(5) * 100_000
-    assert history_slots(short, 7).tolist() == [-1, -1, 0, 1, 2, 3, 4]
-    gap = np.array([0, 100_000, 400_000, 500_000])
-    assert history_slots(gap, 6, TimeGrid()).tolist() == [0, 1, -1, -1, 2, 3]
-    with pytest.raises(ValueError, match="increase"):
-        history_slots([0, 0], 2)
 
 
 def test_simulation_features_are_in_the_ego_frame():

@@ -1,4 +1,5 @@
-"""Plan -> EgoStates: global frame, consistent kinematics, stable at standstill, tracked by the LQR controller."""
+"""Plan -> EgoStates: global frame, the profiles carried into the states, stable at standstill, tracked by the
+LQR controller (the maths on plain arrays: test_plan_kinematics.py)."""
 
 from __future__ import annotations
 
@@ -26,9 +27,7 @@ from nuplan.planning.simulation.trajectory.interpolated_trajectory import Interp
 from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion import (  # noqa: E402
     ConversionConfig,
     NonFiniteTrajectoryError,
-    forward_only,
     plan_to_states,
-    smooth_path,
     stopping_states,
 )
 from tests.nuplan.planning.handmade import START_US, STEP_US, ego_state  # noqa: E402
@@ -87,13 +86,6 @@ def test_smoothing_removes_sideways_jitter_and_keeps_the_path():
     assert np.abs(_heading(smooth)).mean() < 0.3 * np.abs(_heading(raw)).mean()
     assert np.abs(_xy(smooth)[1:, 1]).mean() < np.abs(jittered[:, 1]).mean()
     np.testing.assert_allclose(_xy(smooth)[-1, 0], 64.0, atol=0.5)
-    # A straight line or a parabola is left exactly where it is, short plans too.
-    for count in (2, 3, 4, F):
-        line = straight[:count] + [0.0, 0.5] * straight[:count, :1] ** 2 / 100.0
-        np.testing.assert_allclose(smooth_path(line, 21, 2), line, atol=1e-9)
-    np.testing.assert_allclose(smooth_path(straight[:1], 21, 2), straight[:1])
-    with pytest.raises(ValueError, match="odd and above smoothing_order"):
-        ConversionConfig(smoothing_window=20)
 
 
 def test_jitter_at_standstill_becomes_a_stop_at_the_current_pose():
@@ -113,8 +105,6 @@ def test_creeping_keeps_its_heading_and_never_reverses():
     assert np.abs(_heading(states) - 1.0).max() < 0.2
     progress = np.diff(_xy(states) @ np.array([math.cos(1.0), math.sin(1.0)]))
     assert (progress >= -1e-9).all()
-    held = forward_only(np.array([[1.0, 0.0], [0.9, 0.0], [2.0, 0.0]]), 0.1)
-    np.testing.assert_allclose(held, [[1.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
 
 
 def test_non_finite_plans_are_refused():

@@ -29,14 +29,16 @@ from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.map
     DevkitRoadblockGraph,
     map_elements_near,
 )
-from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.observations import (
-    FrameArrays,
-    FrameCache,
+from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.history_grid import (
     TimeGrid,
-    agent_futures,
     agent_histories,
-    ego_history,
     history_slots,
+)
+from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.observations import (
+    FrameCache,
+    agent_futures,
+    ego_history,
+    frame_arrays,
     traffic_light_states,
 )
 from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.route import (
@@ -135,7 +137,7 @@ def scenario_snapshot(scenario: AbstractScenario, features: FeatureConfig, confi
     slots = history_slots([state.time_us for state in ego_states], features.history_length, config.grid)
     vehicle = scenario.ego_vehicle_parameters
     ego = ego_history(ego_states, slots, vehicle.length, vehicle.width)
-    frames = [FrameArrays.from_tracks(tracks[i]) if i >= 0 else None for i in slots]
+    frames = [frame_arrays(tracks[i]) if i >= 0 else None for i in slots]
     agents = agent_histories(frames)
     snapshot_map = SnapshotMap(map_elements_near(scenario.map_api, ego.pose[-1, :2], features.map_radius))
     route = resolve_route(scenario.get_route_roadblock_ids(), scenario.map_api, snapshot_map.elements,
