@@ -67,3 +67,14 @@ def test_ci_run_keeps_pytests_output_and_exit_status_and_ends_with_the_summary(t
     assert out[0] == 'pip install torch==2.13.0 -e .[test]'
     assert "1 failed, 10 passed, 13 skipped in 3.21s" in out
     assert out.index("1 failed, 10 passed, 13 skipped in 3.21s") < out.index("== not tested in this run: 13 skipped ==")
+
+
+def test_hypothesis_is_derandomized_on_ci_and_the_profile_in_force_matches_the_environment():
+    from hypothesis import settings
+
+    from tests.conftest import hypothesis_profile
+
+    assert hypothesis_profile({"CI": "true"}) == "ci" and hypothesis_profile({}) == "dev"
+    assert hypothesis_profile({"CI": "true", "HYPOTHESIS_PROFILE": "dev"}) == "dev"
+    assert settings.get_profile("ci").derandomize and not settings.get_profile("dev").derandomize
+    assert settings.default.derandomize == (hypothesis_profile() == "ci")

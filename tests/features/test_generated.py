@@ -1,4 +1,4 @@
-"""The feature extraction on procedurally generated scenarios (skipped until the generator exists)."""
+"""The feature extraction on procedurally generated scenarios."""
 
 import numpy as np
 import pytest
@@ -6,9 +6,9 @@ import pytest
 from polaris_planner.contract import FIELDS, MapElementType
 from polaris_planner.features import FeatureConfig, build_sample, snapshot_from_scenario
 from polaris_planner.geometry.polar import from_local_frame, wrap_angle
+from polaris_planner.worlds import generator
 from tests.features.scenes import transform_scenario
 
-generator = pytest.importorskip("polaris_planner.worlds.generator")
 
 MAX_TYPES = 4  # a few types keep this test quick; every type goes through the same code path
 

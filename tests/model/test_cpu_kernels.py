@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import subprocess
 import sys
 
@@ -24,6 +25,15 @@ OPS = kernels.cpu_kernels()
 needs_kernels = pytest.mark.skipif(
     OPS is None, reason="the fused CPU kernels could not be built here (see the warning logged by polaris_planner.kernels)"
 )
+COMPILER = shutil.which(os.environ.get("CXX", "c++"))  # the compiler torch.utils.cpp_extension calls
+
+
+@pytest.mark.skipif(COMPILER is None, reason="no C++ compiler here: the kernels cannot be built, the PyTorch path runs")
+def test_the_kernels_build_wherever_a_compiler_exists():
+    """A compile error must fail the suite, not turn the kernel tests into skips."""
+    if os.environ.get(kernels.SWITCH, "1").strip().lower() in ("0", "false", "off", "no"):
+        pytest.skip(f"{kernels.SWITCH} turns the kernels off in this run")
+    assert OPS is not None, f"{COMPILER} exists but the fused CPU kernels did not build: see the warning logged above"
 
 
 @needs_kernels

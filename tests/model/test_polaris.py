@@ -1,6 +1,7 @@
 """The Polaris network: shapes, invariances, masking, gradients, determinism, parameter count, switches."""
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -14,7 +15,9 @@ from tests.model.synthetic import random_world, scene_samples, single_thread, ti
 
 
 @pytest.fixture(autouse=True)
-def _one_thread():
+def _one_thread_and_seeded():
+    """One thread, and every network initialised from the same seed whatever ran before it."""
+    torch.manual_seed(0)
     with single_thread():
         yield
 
@@ -162,27 +165,48 @@ def test_parameter_count_matches_the_paper():
     assert _count(PolarisConfig.argoverse2(bidirectional=True)) == 4_489_763
 
 
+FIRST_INPUTS = r"agent_encoder\.step_embed\.0|map_encoder\.lane_(change_)?embed\.first\.0|scene_encoder\.pos_embed\.0|refinements\.\d\.re_input\.0"
+EDGE_INPUTS = r"(scene_encoder|refinements\.\d)\.relative\.edge_embed\.0"
+# Each switch with what it must change in the network (patterns every removed / added / reshaped
+# parameter name must match, None: none may be), or, for the loss switches, nothing but the loss.
 ABLATIONS = [
-    dict(coordinates="cartesian"),
-    dict(coordinates="cartesian", relation_coordinates="cartesian"),
-    dict(relation_coordinates="cartesian"),
-    dict(attention="vanilla"),
-    dict(motion_change_embedding=False),
-    dict(lane_change_embedding=False),
-    dict(loss_coordinates="polar"),
-    dict(loss_coordinates="cartesian"),
-    dict(refinement_stages=0),
-    dict(refinement_stages=1),
-    dict(refinement_stages=3),
-    dict(map_attributes=False),
-    dict(bidirectional=True),
+    (dict(coordinates="cartesian"), None, None, FIRST_INPUTS),  # polar features dropped from the inputs
+    (dict(coordinates="cartesian", relation_coordinates="cartesian"), None, None, f"{FIRST_INPUTS}|{EDGE_INPUTS}"),
+    (dict(relation_coordinates="cartesian"), None, None, EDGE_INPUTS),
+    (dict(attention="vanilla"), r".*\.relative\..*", r".*(attn|blocks).*", None),
+    (dict(motion_change_embedding=False), None, None, r"agent_encoder\.step_embed\.0"),
+    (dict(lane_change_embedding=False), r"map_encoder\.lane_change_embed\..*", None, r"map_encoder\.fuse\.0"),
+    (dict(loss_coordinates="polar"), None, None, None),
+    (dict(loss_coordinates="cartesian"), None, None, None),
+    (dict(refinement_stages=0), r"refinements\.[01]\..*", None, None),
+    (dict(refinement_stages=1), r"refinements\.1\..*", None, None),
+    (dict(refinement_stages=3), None, r"refinements\.2\..*", None),
+    (dict(map_attributes=False), r"map_encoder\.(on_route|speed_limit|traffic_light)_embed\..*", None, None),
+    (dict(bidirectional=True), None, r"agent_encoder\.mamba\.layers\.\d\.mixer\.\w+_b(_log)?(\.(weight|bias))?", None),
 ]
 
 
-@pytest.mark.parametrize("switch", ABLATIONS, ids=lambda s: ",".join(f"{k}={v}" for k, v in s.items()))
-def test_each_ablation_switch_runs_forward_and_backward(switch):
+def _names_match(names, pattern):
+    """All `names` match `pattern` and there is at least one; no names at all when pattern is None."""
+    if pattern is None:
+        return not names
+    return bool(names) and all(re.fullmatch(pattern, name) for name in names)
+
+
+@pytest.mark.parametrize("switch, removed, added, reshaped", ABLATIONS,
+                         ids=[",".join(f"{k}={v}" for k, v in a[0].items()) for a in ABLATIONS])
+def test_each_ablation_switch_changes_what_it_names(switch, removed, added, reshaped):
+    base = {name: tuple(p.shape) for name, p in Polaris(tiny_config()).state_dict().items()}
     config = tiny_config(**switch)
     model = Polaris(config).train()
+    shapes = {name: tuple(p.shape) for name, p in model.state_dict().items()}
+    assert _names_match(sorted(set(base) - set(shapes)), removed)
+    assert _names_match(sorted(set(shapes) - set(base)), added)
+    weights = [name + f" {base[name][1:]}->{shapes[name][1:]}" for name in base if name in shapes and base[name] != shapes[name]]
+    assert _names_match([w.split()[0] for w in weights], None if reshaped is None else rf"({reshaped})\.weight"), weights
+    if reshaped is not None:  # only the input widths of those layers change
+        assert all(base[name][0] == shapes[name][0] and base[name][1] != shapes[name][1] for name in
+                   (w.split()[0] for w in weights))
     batch = collate(scene_samples(config, 2))
     out = model(batch)
     assert len(out.stages) == 1 + config.refinement_stages
@@ -190,6 +214,20 @@ def test_each_ablation_switch_runs_forward_and_backward(switch):
     terms["loss"].backward()
     assert torch.isfinite(terms["loss"])
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in model.parameters())
+
+
+@pytest.mark.parametrize("loss_coordinates", ["polar", "cartesian"])
+def test_the_loss_switch_changes_the_loss_and_nothing_else(loss_coordinates):
+    config = tiny_config(loss_coordinates=loss_coordinates)
+    reference, switched = Polaris(tiny_config()).eval(), Polaris(config).eval()
+    switched.load_state_dict(reference.state_dict())  # same weights: any difference is the switch's
+    batch = collate(scene_samples(config, 2))
+    with torch.no_grad():
+        ours, theirs = switched(batch), reference(batch)
+        assert all(torch.equal(a.cartesian, b.cartesian) for a, b in zip(ours.stages, theirs.stages))
+        both = float(PolarisObjective(tiny_config())(theirs, batch)["loss"])
+        only = float(PolarisObjective(config)(ours, batch)["loss"])
+    assert abs(only - both) > 0.05 * both  # "both" (the default) adds the other coordinate system's terms
 
 
 def test_contract_mismatch_is_a_clear_error():

@@ -67,6 +67,7 @@ def test_the_recorder_keeps_the_peak_over_batches_and_stops_after_close():
 
 
 def test_validation_logs_live_fractions_and_warns_about_dead_heads(tmp_path, caplog):
+    torch.manual_seed(0)  # the other heads' liveness on a random init must not depend on the tests run before
     module = PolarisLightningModule(tiny_model_config(refinement_stages=2), FEATURES, OptimConfig())
     _kill(output_head_layers(module.model)["refine2/theta"])
     monitor = HeadActivityMonitor()
