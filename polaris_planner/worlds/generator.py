@@ -66,16 +66,24 @@ def _check_request(scenario_type: str, seed: int) -> None:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
 
 
+def attempt_scenario(scenario_type: str, seed: int, attempt: int, config: Optional[WorldConfig] = None) -> Scenario:
+    """The `attempt`-th try at a scenario of `scenario_type` from `seed`, as built, before any check:
+    what `generate_scenario` puts through the checks (tests use it to see what the filter rejects).
+    Raises MapBuildError or PlanError when the attempt cannot be built."""
+    _check_request(scenario_type, seed)
+    config = config or WorldConfig()
+    rng = np.random.default_rng([int(seed), list(BUILDERS).index(scenario_type), attempt])
+    return _attempt(scenario_type, int(seed), rng, config)
+
+
 def generate_scenario(scenario_type: str, seed: int, config: Optional[WorldConfig] = None) -> Scenario:
     """A scenario of `scenario_type` from `seed`: the same inputs always give bit-identical arrays."""
     _check_request(scenario_type, seed)
     config = config or WorldConfig()
-    type_index = list(BUILDERS).index(scenario_type)
     problems: List[str] = []
     for attempt in range(config.max_attempts):
-        rng = np.random.default_rng([int(seed), type_index, attempt])
         try:
-            scenario = _attempt(scenario_type, int(seed), rng, config)
+            scenario = attempt_scenario(scenario_type, seed, attempt, config)
         except (MapBuildError, PlanError) as error:
             problems = [str(error)]
             logger.debug("%s seed %d attempt %d: %s", scenario_type, seed, attempt, error)

@@ -1,26 +1,69 @@
-"""The sanity checks pass generated scenarios and catch planted faults of every kind they cover."""
+"""The sanity checks pass the builders' unfiltered output, agree with an independent measurement, catch
+planted faults of every kind they cover, and are what the generator rejects attempts on."""
 
 import copy
 
 import numpy as np
 import pytest
+import shapely
+from shapely.geometry import Polygon
 
 from polaris_planner.scene.schema import LightStatus
-from polaris_planner.worlds import check_scenario, supported_types
-from polaris_planner.worlds.checks import ego_boxes
+from polaris_planner.worlds import behaviour_problems, check_scenario, generate_scenario, supported_types
+from polaris_planner.worlds.checks import ego_boxes, track_boxes
 
-from .conftest import SEEDS, generated
+from .conftest import SEEDS, unfiltered
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("scenario_type", supported_types())
-def test_generated_scenarios_pass_every_check(scenario_type, seed):
-    assert check_scenario(generated(scenario_type, seed)) == []
+def test_the_builders_first_attempts_pass_every_check_unfiltered(scenario_type, seed):
+    assert check_scenario(unfiltered(scenario_type, seed)) == []
+
+
+def _overlaps_by_shapely(scenario):
+    """(track index, step) pairs where the ego's and a track's boxes share area, by shapely polygons."""
+    ego, tracks = ego_boxes(scenario), track_boxes(scenario)
+    pairs = set()
+    for k, t in zip(*np.nonzero(scenario.tracks.valid)):
+        if Polygon(ego[t]).intersection(Polygon(tracks[k, t])).area > 1e-9:
+            pairs.add((int(k), int(t)))
+    return pairs
+
+
+@pytest.mark.parametrize("scenario_type", ["following_lane_with_lead", "near_multiple_vehicles", "stationary_in_traffic"])
+def test_collision_and_drivable_checks_agree_with_shapely_on_unfiltered_scenarios(scenario_type):
+    scenario = unfiltered(scenario_type, SEEDS[0])
+    assert _overlaps_by_shapely(scenario) == set()
+    area = shapely.union_all([Polygon(a.polygon) for a in scenario.map.drivable_areas]).buffer(0.05)
+    corners = ego_boxes(scenario).reshape(-1, 2)
+    assert shapely.contains_xy(area, corners[:, 0], corners[:, 1]).all()
+    # and the same measurement sees the collision the check reports once one is planted
+    planted = copy.deepcopy(scenario)
+    k, t = 0, planted.start_index + 20
+    planted.tracks.pose[k, t, :2] = ego_boxes(planted)[t].mean(axis=0)
+    planted.tracks.valid[k, t] = True
+    assert (k, t) in _overlaps_by_shapely(planted)
+    assert f"ego collides with {planted.tracks.track_ids[k]} at step {t}" in " ".join(check_scenario(planted))
+
+
+def test_the_generator_rejects_an_attempt_without_the_types_behaviour_and_returns_the_next():
+    # changing_lane seed 2: the first attempt is sound but the ego never changes lane; the generator
+    # discards it and returns the second attempt, bit for bit.
+    first, second = unfiltered("changing_lane", 2, 0), unfiltered("changing_lane", 2, 1)
+    assert check_scenario(first) == []
+    assert behaviour_problems(first) == ["changing_lane: the ego never moves into a neighbouring lane"]
+    assert behaviour_problems(second) == [] and check_scenario(second) == []
+    returned = generate_scenario("changing_lane", 2)
+    assert np.array_equal(returned.ego.pose, second.ego.pose)
+    assert not np.array_equal(returned.ego.pose, first.ego.pose)
 
 
 @pytest.fixture
 def clean():
-    return copy.deepcopy(generated("following_lane_with_lead", SEEDS[0]))
+    scenario = copy.deepcopy(unfiltered("following_lane_with_lead", SEEDS[0]))
+    assert check_scenario(scenario) == []  # every fault below is the planted one
+    return scenario
 
 
 def _has(problems, words):
@@ -75,7 +118,7 @@ def test_broken_route_is_found(clean):
 
 
 def test_running_a_red_light_is_found():
-    scenario = copy.deepcopy(generated("starting_straight_traffic_light_intersection_traversal", SEEDS[0]))
+    scenario = copy.deepcopy(unfiltered("starting_straight_traffic_light_intersection_traversal", SEEDS[0]))
     assert check_scenario(scenario) == []
     scenario.traffic_lights.status[:] = int(LightStatus.RED)
     assert _has(check_scenario(scenario), "on red")

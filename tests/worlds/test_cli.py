@@ -2,13 +2,13 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from polaris_planner.cli import main
 from polaris_planner.scene import load_scenario
-from polaris_planner.worlds import check_scenario
 from polaris_planner.worlds import cli as generate_cli
-from polaris_planner.worlds.generator import GenerationError, generate_scenario
+from polaris_planner.worlds.generator import GenerationError, generate_scenario, scenario_jobs
 
 
 def test_generate_two_scenarios_with_two_workers(tmp_path, capsys):
@@ -18,12 +18,14 @@ def test_generate_two_scenarios_with_two_workers(tmp_path, capsys):
     assert code == 0
     files = sorted(out.glob("*.polaris.npz"))
     assert [f.name.split("-")[1] for f in files] == ["high_lateral_acceleration", "low_magnitude_speed"]
-    for path in files:
+    for path, (scenario_type, seed) in zip(files, scenario_jobs(2, 7, ["high_lateral_acceleration", "low_magnitude_speed"])):
         scenario = load_scenario(path)
         assert path.name.endswith(f"{scenario.metadata.token}.polaris.npz")
-        assert check_scenario(scenario) == []
+        expected = generate_scenario(scenario_type, seed)  # each file holds its stream position's scenario
+        assert scenario.metadata == expected.metadata and np.array_equal(scenario.ego.pose, expected.ego.pose)
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert report["scenarios"] == 2 and report["workers"] == 2 and report["rate"] > 0
+    assert report["scenarios"] == 2 and report["workers"] == 2
+    assert report["rate"] == pytest.approx(2 / report["seconds"]) and report["rate_per_worker"] == pytest.approx(report["rate"] / 2)
 
 
 def test_generate_rejects_bad_arguments(tmp_path):

@@ -13,7 +13,7 @@ import pytest
 from polaris_planner.scene import load_scenario, save_scenario, validate_scenario
 from polaris_planner.worlds import WorldConfig, check_scenario, generate_scenario, generate_scenarios
 from polaris_planner.worlds.config import PerceptionConfig
-from polaris_planner.worlds.generator import scenario_token
+from polaris_planner.worlds.generator import GenerationError, attempt_scenario, scenario_token
 
 from .conftest import SEEDS, generated
 
@@ -122,18 +122,22 @@ def test_perception_imperfections_only_touch_the_logged_tracks():
     assert check_scenario(noisy, noisy_config) == []
 
 
-def test_configuration_is_frozen_and_replaceable():
+def test_configuration_is_frozen_and_max_attempts_bounds_the_search():
     config = WorldConfig()
     with pytest.raises(dataclasses.FrozenInstanceError):
         config.max_attempts = 3
-    assert dataclasses.replace(config, max_attempts=3).max_attempts == 3
+    # changing_lane seed 2 needs a second attempt (its first keeps its lane: tests/worlds/test_checks.py)
+    with pytest.raises(GenerationError, match="in 1 attempts; last problems: .*never moves into a neighbouring lane"):
+        generate_scenario("changing_lane", 2, dataclasses.replace(config, max_attempts=1))
+    assert generate_scenario("changing_lane", 2, dataclasses.replace(config, max_attempts=2)).metadata.seed == 2
 
 
 def test_lane_drop_on_a_road_whose_traced_length_carries_float_noise():
     # This seed's changing_lane world is a 720 m lane-drop road whose traced length came out a hair
     # above 720 m; it used to gain a tenth roadblock and fail ("lane counts must have one entry per roadblock").
-    scenario = generate_scenario("changing_lane", 1919402247)
-    assert check_scenario(scenario) == []
+    # The first attempt, unfiltered, builds with its nine roadblocks and passes every check.
+    scenario = attempt_scenario("changing_lane", 1919402247, 0)
+    assert len(scenario.map.roadblocks) == 9 and check_scenario(scenario) == []
 
 
 def test_a_drivable_area_whose_outline_closes_on_a_rounding_error_saves(tmp_path):
@@ -141,4 +145,6 @@ def test_a_drivable_area_whose_outline_closes_on_a_rounding_error_saves(tmp_path
     # coordinates they became equal and the file format rejected the ring as closed.
     scenario = generate_scenario("changing_lane", 278103387)
     save_scenario(scenario, tmp_path / "s.polaris.npz")
-    assert check_scenario(load_scenario(tmp_path / "s.polaris.npz")) == []
+    (before,), (after,) = scenario.map.drivable_areas, load_scenario(tmp_path / "s.polaris.npz").map.drivable_areas
+    assert np.array_equal(after.polygon, before.polygon)  # saved exactly, still an open ring
+    assert not np.array_equal(after.polygon[0], after.polygon[-1])
