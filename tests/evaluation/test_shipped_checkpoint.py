@@ -1,4 +1,5 @@
-"""The shipped checkpoint is alive, turns with the road, and starts when its light turns green.
+"""The shipped checkpoint beats the rule baselines, is alive, turns with the road, and starts when its
+light turns green.
 
 Held-out averages hide all three failures, because most frames drive straight and few stand at a light:
 run L, shipped before run V, had a dead theta head in its last refinement stage (its refined modes
@@ -14,10 +15,18 @@ import torch
 
 from polaris_planner.checkpoints import DEFAULT_CHECKPOINT, load_model
 from polaris_planner.contract import collate
+from polaris_planner.evaluation.evaluate import (
+    CONSTANT_VELOCITY,
+    LANE_FOLLOWING,
+    POLARIS,
+    EvaluationConfig,
+    MetricAccumulator,
+    predict_frames,
+)
 from polaris_planner.evaluation.frames import scenario_frames
 from polaris_planner.evaluation.probes import ProbeConfig, light_response
 from polaris_planner.training.head_health import HiddenUnitRecorder, output_head_layers
-from polaris_planner.worlds import generate_scenario
+from polaris_planner.worlds import generate_scenario, supported_types
 
 pytestmark = pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="the shipped checkpoint is not installed")
 
@@ -30,6 +39,45 @@ MIN_TURN_DEGREES = 30.0
 LIGHT_SCENARIO, LIGHT_SEEDS = "starting_straight_traffic_light_intersection_traversal", range(4)
 LIGHT_HORIZON_S = 4.0
 MIN_GREEN_OVER_RED = 1.2  # the top refined mode must plan at least 20 % further on green
+
+
+# The demo's four scenarios (`polaris-planner demo`: seeds 0-3 of the first four types, 64 frames) and the
+# project's bar for the planned mode's minFDE1: 30 % below constant velocity, 15 % below lane following.
+DEMO_SCENARIOS = 4
+MAX_FDE_OVER_CONSTANT_VELOCITY = 0.70
+MAX_FDE_OVER_LANE_FOLLOWING = 0.85
+README_MIN_FDE1 = {POLARIS: 6.3, LANE_FOLLOWING: 16.0, CONSTANT_VELOCITY: 21.3}  # README, "main job"
+
+
+@pytest.fixture(scope="module")
+def demo_metrics():
+    """Open-loop metrics of the shipped network and the baselines on the demo's frames, one thread."""
+    model, checkpoint = load_model(DEFAULT_CHECKPOINT)
+    model.float()
+    config = EvaluationConfig()
+    accumulator = MetricAccumulator(config)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with torch.no_grad():
+            for seed, scenario_type in enumerate(supported_types()[:DEMO_SCENARIOS]):
+                frames = scenario_frames(generate_scenario(scenario_type, seed), checkpoint.feature_config, config.frames)
+                accumulator.add(frames, predict_frames(frames, model, config.batch_size)[0])
+    finally:
+        torch.set_num_threads(threads)
+    return accumulator.report(DEMO_SCENARIOS)
+
+
+def test_the_planned_mode_beats_both_baselines_by_the_projects_margin(demo_metrics):
+    fde = {method: values["minFDE1"] for method, values in demo_metrics.metrics.items()}
+    assert demo_metrics.num_frames == 64
+    assert fde[POLARIS] <= MAX_FDE_OVER_CONSTANT_VELOCITY * fde[CONSTANT_VELOCITY], fde
+    assert fde[POLARIS] <= MAX_FDE_OVER_LANE_FOLLOWING * fde[LANE_FOLLOWING], fde
+
+
+def test_the_readmes_demo_numbers_are_what_the_demo_measures(demo_metrics):
+    measured = {method: round(demo_metrics.metrics[method]["minFDE1"], 1) for method in README_MIN_FDE1}
+    assert measured == README_MIN_FDE1
 
 
 @pytest.fixture(scope="module")
