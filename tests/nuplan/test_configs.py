@@ -37,8 +37,15 @@ def test_benchmark_filters_compose_inside_a_synthetic_simulation(name, tmp_path)
     builder = instantiate(cfg.scenario_builder)
     assert isinstance(builder, PolarisScenarioBuilder)
     assert instantiate(cfg.scenario_builder.vehicle_parameters).wheel_base == pytest.approx(3.089)
-    source = BENCHMARKS / f"{name}.json"
-    if source.is_file():  # the published definition this yaml was copied from, where it is available
-        definition = json.loads(source.read_text())
-        assert tokens == definition["scenario_tokens"]
-        assert scenario_filter.scenario_types == definition["scenario_types"]
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED_TOKENS))
+def test_benchmark_filters_match_their_published_definitions(name, tmp_path):
+    source = BENCHMARKS / f"{name}.json"  # the published definition each yaml was copied from
+    if not source.is_file():
+        pytest.skip(f"{source} not found (../shared/benchmarks is absent: the shared data is not beside the repo)")
+    cfg = compose_simulation(f"scenario_filter={name}", "scenario_builder=polaris_synthetic", f"scenario_builder.path={tmp_path}")
+    scenario_filter = build_scenario_filter(cfg.scenario_filter)
+    definition = json.loads(source.read_text())
+    assert (scenario_filter.scenario_tokens or []) == definition["scenario_tokens"]
+    assert scenario_filter.scenario_types == definition["scenario_types"]

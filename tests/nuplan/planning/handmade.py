@@ -1,16 +1,16 @@
-"""Devkit objects built by hand for the planner tests: ego states, tracks, planner inputs, a tiny map.
+"""Devkit objects built by hand for the planner tests: ego states, tracks, planner inputs, and one road.
 
-The map is duck-typed (only what the feature builder and the route repair call): a straight road
-along +x made of roadblock rb1 (lane l1, x 0..100), roadblock connector rbc (connector c1, x 100..110,
-with a traffic light), roadblock rb2 (lane l2, x 110..210), a crosswalk across x = 150, and an
-unconnected roadblock rb9 (lane l9) far away.
+The road: a straight road along +x made of roadblock rb1 (lane l1, x 0..100), roadblock connector rbc
+(connector c1, x 100..110, with a traffic light), roadblock rb2 (lane l2, x 110..210), a crosswalk
+across x = 150, and an unconnected roadblock rb9 (lane l9) far away. `road_map` builds it as the real
+`PolarisMap` adapter, through the scenario writer API as a converted log would be, so the geometry is
+exact and every query goes through the adapter the simulations use.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from types import SimpleNamespace
-from typing import Dict, List, Optional, Sequence
+from dataclasses import dataclass
+from typing import List, Optional, Sequence
 
 import numpy as np
 from nuplan.common.actor_state.agent import Agent
@@ -21,89 +21,40 @@ from nuplan.common.actor_state.state_representation import StateSE2, StateVector
 from nuplan.common.actor_state.tracked_objects import TrackedObjects
 from nuplan.common.actor_state.tracked_objects_types import TrackedObjectType
 from nuplan.common.actor_state.vehicle_parameters import get_pacifica_parameters
-from nuplan.common.maps.maps_datatypes import SemanticMapLayer, TrafficLightStatusData, TrafficLightStatusType
+from nuplan.common.maps.maps_datatypes import TrafficLightStatusData, TrafficLightStatusType
 from nuplan.planning.simulation.history.simulation_history_buffer import SimulationHistoryBuffer
 from nuplan.planning.simulation.observation.observation_type import DetectionsTracks
 from nuplan.planning.simulation.planner.abstract_planner import PlannerInitialization, PlannerInput
 from nuplan.planning.simulation.simulation_time_controller.simulation_iteration import SimulationIteration
-from shapely.geometry import LineString, Point, Polygon
+
+from polaris_planner.nuplan.map.map_api import PolarisMap
+from polaris_planner.scene.builder import ScenarioBuilder
 
 STEP_US = 100_000
 START_US = 1_000_000_000
+LANE_WIDTH = 3.5
 
 
-@dataclass
-class Edge:
-    """A lane, lane connector or roadblock (connector) of the tiny map."""
+def road_map(with_lanes: bool = True) -> PolarisMap:
+    """The road of the module docstring as a `PolarisMap` (without lanes: the crosswalk alone)."""
+    builder = ScenarioBuilder("hand", "hand_made", "hand_log", "hand-made road")
+    steps = 30
+    builder.set_timestamps(START_US + STEP_US * np.arange(steps), start_index=21)
+    builder.set_ego(np.stack([20.0 + 0.5 * np.arange(steps), np.zeros(steps), np.zeros(steps)], axis=1))
+    if with_lanes:
+        def lane(lane_id, x0, x1, block, **links):
+            centerline = np.stack([np.linspace(x0, x1, int(x1 - x0) + 1), np.zeros(int(x1 - x0) + 1)], axis=1)
+            builder.add_lane(lane_id, centerline=centerline, width=LANE_WIDTH, roadblock_id=block, **links)
 
-    id: str
-    points: Optional[np.ndarray] = None  # centerline of lanes
-    roadblock: Optional[str] = None
-    speed_limit_mps: Optional[float] = 15.0
-    lights: bool = False
-    outgoing: List[str] = field(default_factory=list)
-    map: Optional["TinyMap"] = None
-
-    @property
-    def baseline_path(self) -> SimpleNamespace:
-        return SimpleNamespace(linestring=LineString(self.points))
-
-    def get_roadblock_id(self) -> str:
-        return self.roadblock
-
-    def has_traffic_lights(self) -> bool:
-        return self.lights
-
-    @property
-    def outgoing_edges(self) -> List["Edge"]:
-        return [self.map.blocks[i] for i in self.outgoing]
-
-
-class TinyMap:
-    """`get_proximal_map_objects` and `get_map_object` over the road described in the module docstring."""
-
-    def __init__(self, with_lanes: bool = True) -> None:
-        def lane(lane_id, x0, x1, block, **kw):
-            return Edge(lane_id, np.array([[x0, 0.0], [x1, 0.0]]), block, **kw)
-
-        lanes = [lane("l1", 0, 100, "rb1"), lane("l2", 110, 210, "rb2"), lane("l9", 5000, 5100, "rb9")]
-        connectors = [lane("c1", 100, 110, "rbc", lights=True, speed_limit_mps=None)]
-        self.objects: Dict[SemanticMapLayer, Dict[str, object]] = {
-            SemanticMapLayer.LANE: {e.id: e for e in lanes} if with_lanes else {},
-            SemanticMapLayer.LANE_CONNECTOR: {e.id: e for e in connectors} if with_lanes else {},
-            SemanticMapLayer.CROSSWALK: {"x1": SimpleNamespace(id="x1", polygon=Polygon(
-                [(148, -8), (152, -8), (152, 8), (148, 8)]))},
-        }
-        self.blocks = {
-            "rb1": Edge("rb1", outgoing=["rbc"]),
-            "rbc": Edge("rbc", outgoing=["rb2"]),
-            "rb2": Edge("rb2"),
-            "rb9": Edge("rb9"),
-        }
-        for block in self.blocks.values():
-            block.map = self
-        self.proximal_calls = 0
-
-    def get_proximal_map_objects(self, point, radius, layers):
-        self.proximal_calls += 1
-        here = Point(point.x, point.y)
-        found = {}
-        for layer in layers:
-            items = self.objects.get(layer, {}).values()
-            found[layer] = [o for o in items if _geometry(o, layer).distance(here) <= radius]
-        return found
-
-    def get_map_object(self, object_id, layer):
-        """Roadblocks and the roadblock connector (what the route repair asks for)."""
-        if layer == SemanticMapLayer.ROADBLOCK and object_id in ("rb1", "rb2", "rb9"):
-            return self.blocks[object_id]
-        if layer == SemanticMapLayer.ROADBLOCK_CONNECTOR and object_id == "rbc":
-            return self.blocks[object_id]
-        return None
-
-
-def _geometry(obj, layer):
-    return obj.polygon if layer == SemanticMapLayer.CROSSWALK else obj.baseline_path.linestring
+        lane("l1", 0, 100, "rb1", speed_limit=15.0, successors=["c1"])
+        lane("c1", 100, 110, "rbc", predecessors=["l1"], successors=["l2"], is_connector=True)
+        lane("l2", 110, 210, "rb2", speed_limit=15.0, predecessors=["c1"])
+        lane("l9", 5000, 5100, "rb9", speed_limit=15.0)
+        builder.set_traffic_light("c1", 0)
+        builder.add_drivable_area("road", [(0, -8), (210, -8), (210, 8), (0, 8)])
+    builder.add_crosswalk("x1", [(148, -8), (152, -8), (152, 8), (148, 8)])
+    builder.set_route(["rb1", "rbc", "rb2"] if with_lanes else [], np.array([200.0, 0.0, 0.0]))
+    return PolarisMap(builder.build(require_simulation_length=False).map)
 
 
 def ego_state(x: float, y: float = 0.0, heading: float = 0.0, speed: float = 0.0, time_us: int = START_US) -> EgoState:

@@ -1,4 +1,5 @@
-"""PolarisFeatureBuilder on hand-made devkit inputs: frames, map, route, lights, cache form, collate."""
+"""PolarisFeatureBuilder on hand-made devkit inputs and the real map adapter (a hand-made road as a
+`PolarisMap`): frames, map, route, lights, cache form, collate."""
 
 from __future__ import annotations
 
@@ -18,14 +19,14 @@ from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.pol
     PolarisFeatureBuilder,
 )
 from polaris_planner.nuplan.planning.training.preprocessing.features.polaris_feature import PolarisFeature  # noqa: E402
-from tests.nuplan.planning.handmade import Drive, TinyMap, initialization, red_light  # noqa: E402
+from tests.nuplan.planning.handmade import Drive, initialization, red_light, road_map  # noqa: E402
 
 FEATURES = FeatureConfig()
 
 
 def _features(drive: Drive, last: int, builder=None, init=None, lights=None):
     builder = builder or PolarisFeatureBuilder(FEATURES)
-    init = init or initialization(TinyMap())
+    init = init or initialization(road_map())
     return builder.get_features_from_simulation(drive.planner_input(last, lights), init).sample()
 
 
@@ -55,8 +56,7 @@ def test_map_route_and_lights_reach_the_sample():
 
 
 def test_broken_route_is_repaired_once_per_simulation():
-    tiny = TinyMap()
-    init = initialization(tiny, route=("rb2", "unknown"))  # starts a block ahead, with an id the map lacks
+    init = initialization(road_map(), route=("rb2", "unknown"))  # starts a block ahead, with an id the map lacks
     builder = PolarisFeatureBuilder(FEATURES)
     sample = _features(Drive(start_x=50.0), last=21, builder=builder, init=init)
     lanes = sample.map_valid & (sample.map_type != int(MapElementType.CROSSWALK))
@@ -66,21 +66,24 @@ def test_broken_route_is_repaired_once_per_simulation():
 
 
 def test_map_is_fetched_again_only_after_the_ego_moved():
-    tiny = TinyMap()
-    init = initialization(tiny)
+    map_api = road_map()
+    calls = []
+    fetch = map_api.get_proximal_map_objects
+    map_api.get_proximal_map_objects = lambda *args: calls.append(args) or fetch(*args)
+    init = initialization(map_api)
     builder = PolarisFeatureBuilder(FEATURES)
     drive = Drive(speed=10.0)
     for last in range(21, 31):  # 10 steps at 10 m/s: 10 m, within the 20 m refresh distance
         _features(drive, last, builder=builder, init=init)
-    assert tiny.proximal_calls == 1
+    assert len(calls) == 1
     _features(drive, 45, builder=builder, init=init)  # 24 m from where it was fetched
-    assert tiny.proximal_calls == 2
-    _features(drive, 45, builder=builder, init=initialization(tiny))  # a new simulation starts afresh
-    assert tiny.proximal_calls == 3
+    assert len(calls) == 2
+    _features(drive, 45, builder=builder, init=initialization(map_api))  # a new simulation starts afresh
+    assert len(calls) == 3
 
 
 def test_no_lanes_no_agents_and_nan_agents_do_not_fail():
-    empty_map = initialization(TinyMap(with_lanes=False), route=())
+    empty_map = initialization(road_map(with_lanes=False), route=())
     sample = _features(Drive(agents=()), last=21, init=empty_map)
     assert sample.agent_valid.tolist() == [True]
     assert set(sample.map_type[sample.map_valid].tolist()) <= {int(MapElementType.CROSSWALK)}
@@ -135,8 +138,8 @@ def test_scenario_features_and_targets_from_a_procedural_scenario(devkit_scenari
     assert sample.map_on_route[sample.map_valid].any()
     assert not sample.target_valid[0].any()  # the ego's future is the target builder's
     others = sample.agent_valid[1:]
-    if others.any():
-        assert sample.target_valid[1:][others].any()  # other agents carry their futures as targets
+    assert others.sum() >= 3  # the turn has cross traffic
+    assert sample.target_valid[1:][others].any(axis=1).all()  # every other agent carries its future as targets
     trajectory = EgoFutureTargetBuilder().get_targets(scenario).data
     assert trajectory.shape == (80, 3) and np.isfinite(trajectory).all()
     expected = scenario.get_ego_future_trajectory(iteration=0, time_horizon=8.0, num_samples=80)

@@ -1,4 +1,5 @@
-"""PolarisPlanner with a tiny random checkpoint: outputs, reports, bad inputs, failures, pickling."""
+"""PolarisPlanner with a tiny random checkpoint on the real map adapter (a hand-made road as a `PolarisMap`):
+outputs, reports, bad inputs, failures, pickling."""
 
 from __future__ import annotations
 
@@ -17,12 +18,13 @@ pytest.importorskip("nuplan", reason=DEVKIT_REASON)
 from nuplan.planning.simulation.trajectory.interpolated_trajectory import InterpolatedTrajectory  # noqa: E402
 
 from polaris_planner.checkpoints import CheckpointError  # noqa: E402
-from polaris_planner.contract import CONTRACT_VERSION  # noqa: E402
+from polaris_planner.contract import CONTRACT_VERSION, MapElementType  # noqa: E402
 from polaris_planner.nuplan.planning.simulation.planner.polaris_planner import (  # noqa: E402
     PolarisPlanner,
     PolarisPlannerReport,
 )
-from tests.nuplan.planning.handmade import Drive, TinyMap, initialization, red_light  # noqa: E402
+from polaris_planner.contract import TrafficLightState  # noqa: E402
+from tests.nuplan.planning.handmade import Drive, initialization, red_light, road_map  # noqa: E402
 from tests.training.synthetic import FEATURES, tiny_checkpoint, tiny_model_config  # noqa: E402
 
 
@@ -33,7 +35,7 @@ def checkpoint(tmp_path_factory):
 
 def _planner(checkpoint, route=("rb1", "rbc", "rb2"), map_api=None):
     planner = PolarisPlanner(checkpoint_path=str(checkpoint))
-    planner.initialize(initialization(map_api or TinyMap(), route))
+    planner.initialize(initialization(map_api or road_map(), route))
     return planner
 
 
@@ -60,9 +62,12 @@ def test_planner_plans_in_global_coordinates_and_reports_times(checkpoint):
     assert planner.name() == "PolarisPlanner" and planner.fallback_count == 0
     report = planner.generate_planner_report()
     assert isinstance(report, PolarisPlannerReport)
-    for name in ("compute_trajectory_runtimes", "feature_building_runtimes", "inference_runtimes",
-                 "conversion_runtimes"):
+    parts = ("feature_building_runtimes", "inference_runtimes", "conversion_runtimes")
+    for name in ("compute_trajectory_runtimes",) + parts:
         assert len(getattr(report, name)) == 3 and min(getattr(report, name)) > 0
+    # the three parts are timed inside each step (seconds, like the step's own time) and add up to less
+    whole = np.array(report.compute_trajectory_runtimes)
+    assert (np.sum([getattr(report, name) for name in parts], axis=0) <= whole).all()
     assert report.fallback_steps == [0.0, 0.0, 0.0]
     assert "inference_runtimes_median" in report.compute_summary_statistics()
     assert planner.generate_planner_report().feature_building_runtimes == []  # cleared
@@ -71,7 +76,7 @@ def test_planner_plans_in_global_coordinates_and_reports_times(checkpoint):
 @pytest.mark.parametrize("case", ["no lanes", "no agents", "empty route", "unknown route", "nan agent", "standstill",
                                   "red light"])
 def test_bad_inputs_do_not_crash(checkpoint, case):
-    map_api = TinyMap(with_lanes=case != "no lanes")
+    map_api = road_map(with_lanes=case != "no lanes")
     route = {"empty route": (), "unknown route": ("nope", "never")}.get(case, ("rb1", "rbc", "rb2"))
     drive = {
         "no agents": Drive(agents=()),
@@ -83,6 +88,46 @@ def test_bad_inputs_do_not_crash(checkpoint, case):
     trajectory = planner.compute_trajectory(drive.planner_input(21, lights))
     _is_plan(trajectory, drive, 21)
     assert planner.fallback_count == 0
+
+
+def _recording(planner, monkeypatch):
+    """The batches the planner's network is given, recorded as it runs."""
+    seen = []
+    real_forward = type(planner._model).forward
+
+    def recording(self, batch):
+        seen.append(batch)
+        return real_forward(self, batch)
+
+    monkeypatch.setattr(type(planner._model), "forward", recording)
+    return seen
+
+
+def test_a_red_light_reaches_the_network_on_its_connector_only(checkpoint, monkeypatch):
+    planner = _planner(checkpoint)
+    seen = _recording(planner, monkeypatch)
+    drive = Drive(start_x=80.0)  # the lit connector c1 (x 100..110) is 20 m ahead
+    planner.compute_trajectory(drive.planner_input(21, [red_light("c1")]))
+    planner.compute_trajectory(drive.planner_input(22))  # no light data at the next step
+    red, unknown = (batch.map_traffic_light[0][batch.map_valid[0]] for batch in seen)
+    lanes = seen[0].map_type[0][seen[0].map_valid[0]]
+    connector = lanes == int(MapElementType.LANE_CONNECTOR)
+    assert connector.sum() == 1
+    assert (red[connector] == int(TrafficLightState.RED)).all() and (red[~connector] == int(TrafficLightState.UNKNOWN)).all()
+    assert (unknown == int(TrafficLightState.UNKNOWN)).all()
+
+
+def test_a_standing_ego_is_planned_from_standstill_at_its_pose(checkpoint, monkeypatch):
+    planner = _planner(checkpoint)
+    seen = _recording(planner, monkeypatch)
+    drive = Drive(speed=0.0, agents=())
+    states = planner.compute_trajectory(drive.planner_input(21)).get_sampled_trajectory()
+    batch = seen[0]
+    assert float(batch.agent_history_velocity[0, 0].abs().max()) == 0.0  # the network sees a standing ego
+    np.testing.assert_allclose(batch.agent_history_xy[0, 0].numpy(), 0.0, atol=1e-6)  # at the same pose all along
+    assert states[0].dynamic_car_state.rear_axle_velocity_2d.x == 0.0
+    assert (states[0].rear_axle.x, states[0].rear_axle.y) == (drive.start_x, 0.0)
+    assert all(s.dynamic_car_state.rear_axle_velocity_2d.x >= 0.0 for s in states)  # never reversing from rest
 
 
 def test_missing_corrupt_and_foreign_checkpoints_fail_clearly(tmp_path, checkpoint):
@@ -133,12 +178,13 @@ def test_non_finite_output_gives_a_safe_stop(checkpoint, caplog, monkeypatch):
     assert planner.generate_planner_report().fallback_steps == [1.0]
 
 
-def test_feature_failure_gives_a_safe_stop(checkpoint, caplog):
-    class BrokenMap(TinyMap):
-        def get_proximal_map_objects(self, point, radius, layers):
-            raise RuntimeError("map database went away")
+def test_feature_failure_gives_a_safe_stop(checkpoint, caplog, monkeypatch):
+    def broken(point, radius, layers):
+        raise RuntimeError("map database went away")
 
-    planner = _planner(checkpoint, map_api=BrokenMap())
+    map_api = road_map()
+    monkeypatch.setattr(map_api, "get_proximal_map_objects", broken)
+    planner = _planner(checkpoint, map_api=map_api)
     with caplog.at_level(logging.WARNING):
         trajectory = planner.compute_trajectory(Drive().planner_input(21))
     assert "building features failed" in caplog.text and "map database went away" in caplog.text
@@ -151,7 +197,7 @@ def test_planner_pickles_and_reloads_its_network_lazily(checkpoint):
     expected = _is_plan(_run(planner, drive, steps=1)[0], drive, 21)
     clone = pickle.loads(pickle.dumps(planner))
     assert clone._model is None  # nothing loaded until it is used
-    clone.initialize(initialization(TinyMap()))
+    clone.initialize(initialization(road_map()))
     np.testing.assert_allclose(_is_plan(_run(clone, drive, steps=1)[0], drive, 21), expected, atol=1e-6)
     # a planner pickled before the retain_freed_memory switch existed still unpickles
     arguments = dict(planner.__getstate__()["arguments"])
@@ -184,15 +230,8 @@ def test_cuda_request_without_cuda_falls_back_to_cpu(checkpoint, caplog):
 @pytest.mark.parametrize("keep", [None, 0, 4])
 def test_ego_history_steps_hide_only_the_egos_older_past(checkpoint, monkeypatch, keep):
     planner = PolarisPlanner(checkpoint_path=str(checkpoint), ego_history_steps=keep)
-    planner.initialize(initialization(TinyMap(), ("rb1", "rbc", "rb2")))
-    seen = []
-    real_forward = type(planner._model).forward
-
-    def recording(self, batch):
-        seen.append(batch)
-        return real_forward(self, batch)
-
-    monkeypatch.setattr(type(planner._model), "forward", recording)
+    planner.initialize(initialization(road_map(), ("rb1", "rbc", "rb2")))
+    seen = _recording(planner, monkeypatch)
     drive = Drive()
     _is_plan(planner.compute_trajectory(drive.planner_input(21)), drive, 21)
     valid = seen[0].agent_history_valid[0]

@@ -25,7 +25,7 @@ from polaris_planner.nuplan.planning.script.run_training import CONFIG_NAME, CON
 from polaris_planner.nuplan.planning.simulation.planner.polaris_planner import PolarisPlanner  # noqa: E402
 from polaris_planner.nuplan.planning.training.caching import CacheSummary  # noqa: E402
 from polaris_planner.nuplan.planning.training.data_loader.log_fraction_splitter import LogFractionSplitter  # noqa: E402
-from tests.nuplan.planning.handmade import Drive, TinyMap, initialization  # noqa: E402
+from tests.nuplan.planning.handmade import Drive, initialization, road_map  # noqa: E402
 
 CONFIG_DIR = Path(__file__).resolve().parents[3] / "config"
 SEARCH_PATH = (f"hydra.searchpath=[file://{CONFIG_DIR},pkg://nuplan.planning.script.config.common,"
@@ -102,7 +102,7 @@ def test_training_from_a_partly_damaged_cache_reports_it_and_the_planner_runs_th
     assert exported.name == "polaris.pt" and exported.is_file()
     assert (exported.parent / "checkpoints" / "last.ckpt").is_file()
     planner = PolarisPlanner(checkpoint_path=str(exported))
-    planner.initialize(initialization(TinyMap()))
+    planner.initialize(initialization(road_map()))
     trajectory = planner.compute_trajectory(Drive().planner_input(21))
     assert len(trajectory.get_sampled_trajectory()) == 81 and planner.fallback_count == 0
 
