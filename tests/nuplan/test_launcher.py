@@ -52,9 +52,23 @@ def test_missing_devkit_gives_a_clear_message(monkeypatch, capsys):
     assert "nuplan-devkit is not installed" in message and "polaris-planner[nuplan]" in message
 
 
-def test_checkout_config_is_found_without_an_install():
-    path = launcher.our_search_path()
-    assert path == launcher.OUR_SEARCH_PATH or path.endswith("/config")
+def test_installed_configs_are_found_as_a_package():
+    assert launcher.our_search_path() == launcher.OUR_SEARCH_PATH  # the suite runs on an (editable) install
+
+
+def test_checkout_config_is_found_without_an_install(monkeypatch):
+    real_find_spec = launcher.importlib.util.find_spec
+    monkeypatch.setattr(launcher.importlib.util, "find_spec",
+                        lambda name, *args: None if name == "polaris_planner.config" else real_find_spec(name, *args))
+    assert launcher.our_search_path() == f"file://{launcher.CHECKOUT_CONFIG}"
+    assert (launcher.CHECKOUT_CONFIG / "planner" / "polaris_planner.yaml").is_file()
+
+
+def test_neither_an_install_nor_a_checkout_is_a_clear_error(monkeypatch, tmp_path):
+    monkeypatch.setattr(launcher.importlib.util, "find_spec", lambda name, *args: None)
+    monkeypatch.setattr(launcher, "CHECKOUT_CONFIG", tmp_path / "config")
+    with pytest.raises(FileNotFoundError, match="polaris_planner.config is not installed"):
+        launcher.our_search_path()
 
 
 @pytest.mark.parametrize("value,expected", [("[a,b]", ["a", "b"]), ("'[a, b]'", ["a", "b"]), ("a", ["a"])])

@@ -51,7 +51,10 @@ def test_train_caches_once_logs_checkpoints_exports_and_resumes(tmp_path, capsys
     common = _two_epoch_run(tmp_path, warmup_epochs=1)
     first = _train(common + ["--max-steps", "2"], capsys)
     assert first["train_samples"] == 32 and first["val_samples"] == 16  # 16 one-second samples per scenario
-    assert first["samples_seen"] == 32 and first["samples_per_s"] > 0
+    assert first["samples_seen"] == 32  # 2 steps of batch 16
+    # the rate is the samples over the timed training steps, which lie within the run's wall time
+    assert 0.0 < first["train_seconds"] <= first["wall_seconds"]
+    assert first["samples_per_s"] == pytest.approx(32 / first["train_seconds"], rel=0.001 + 0.005 / first["train_seconds"])
     exported = load_checkpoint(first["exported"])
     assert exported.model_config == tiny_model_config()
     assert exported.metadata["trained_on"].startswith("procedural worlds")

@@ -43,15 +43,25 @@ def test_every_simulation_succeeds_without_fallbacks(run_dir):
     assert report["succeeded"].all(), report["error_message"].tolist()
     assert (report["planner_name"] == "PolarisPlanner").all()
     assert (report["fallback_steps_mean"] == 0.0).all()
-    for column in ("feature_building_runtimes_median", "inference_runtimes_median", "conversion_runtimes_median"):
-        assert (report[column] > 0).all()
+    parts = ("feature_building_runtimes", "inference_runtimes", "conversion_runtimes")
+    for part in parts:  # each part is timed inside the step, so its median cannot exceed the step's
+        assert ((report[f"{part}_median"] > 0) & (report[f"{part}_median"] <= report["compute_trajectory_runtimes_median"])).all()
+    assert (sum(report[f"{part}_mean"] for part in parts) <= report["compute_trajectory_runtimes_mean"]).all()
 
 
-def test_metrics_are_aggregated_for_the_planner(run_dir):
+def test_metrics_are_aggregated_for_the_planner(run_dir, devkit_scenarios):
     (table,) = (run_dir / "aggregator_metric").glob("closed_loop_nonreactive_agents_weighted_average*.parquet")
     frame = pd.read_parquet(table)
-    final = frame[(frame["scenario"] == "final_score") & (frame["planner_name"] == "PolarisPlanner")]
-    assert len(final) == 1 and 0.0 <= float(final["score"].iloc[0]) <= 1.0
+    ours = frame[frame["planner_name"] == "PolarisPlanner"]
+    final = ours[ours["scenario"] == "final_score"]
+    tokens = sorted(devkit_scenarios[key].token for key in SCENARIOS)
+    per_scenario = ours[ours["scenario"].isin(tokens)]
+    assert len(final) == 1 and sorted(per_scenario["scenario"]) == tokens
+    assert float(final["score"].iloc[0]) == pytest.approx(per_scenario["score"].mean())
+    # even the tiny random network drives forward along its route, on the road and without causing a collision
+    assert (per_scenario["drivable_area_compliance"] == 1.0).all()
+    assert (per_scenario["no_ego_at_fault_collisions"] == 1.0).all()
+    assert (per_scenario["ego_progress_along_expert_route"] > 0.05).all()
 
 
 def test_simulation_logs_unpickle_the_planner_without_loading_the_network(run_dir):

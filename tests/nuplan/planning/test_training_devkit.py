@@ -9,9 +9,11 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import List
 
+import numpy as np
 import pytest
 import torch
 
@@ -24,6 +26,9 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 from polaris_planner.nuplan.planning.script.run_training import CONFIG_NAME, CONFIG_PATH, run  # noqa: E402
 from polaris_planner.nuplan.planning.simulation.planner.polaris_planner import PolarisPlanner  # noqa: E402
 from polaris_planner.nuplan.planning.training.caching import CacheSummary  # noqa: E402
+from polaris_planner.nuplan.planning.training.data_augmentation.copycat_augmentor import (  # noqa: E402
+    PolarisCopycatAugmentor,
+)
 from polaris_planner.nuplan.planning.training.data_loader.log_fraction_splitter import LogFractionSplitter  # noqa: E402
 from tests.nuplan.planning.handmade import Drive, initialization, road_map  # noqa: E402
 
@@ -66,29 +71,44 @@ def _run(overrides: List[str]):
 @pytest.fixture(scope="module")
 def cache(env, scenario_dir):
     path = env / "cache"
+    started = time.perf_counter()
     summary = _run(_overrides(scenario_dir, path, "py_func=cache"))
-    return path, summary
+    return path, summary, time.perf_counter() - started
 
 
 def test_caching_stores_features_and_targets_and_reports_the_speed(cache):
-    path, summary = cache
+    path, summary, wall_s = cache
     assert isinstance(summary, CacheSummary)
     assert summary.scenarios == 4 and summary.stored == 8 and summary.failed == 0
-    assert summary.scenarios_per_second > 0
+    assert 0.0 < summary.seconds <= wall_s  # the timed span lies within the run
+    assert summary.scenarios_per_second == pytest.approx(4 / summary.seconds)
     assert len(list(path.rglob("polaris.gz"))) == 4 and len(list(path.rglob("trajectory.gz"))) == 4
 
 
-def test_training_with_the_dataset_and_copycat_augmentation_reuses_the_cache(cache, scenario_dir):
-    path, _ = cache
+def test_training_with_the_dataset_and_copycat_augmentation_reuses_the_cache(cache, scenario_dir, monkeypatch):
+    path, _, _ = cache
     stamps = {p: p.stat().st_mtime_ns for p in path.rglob("*.gz")}
+    changed = []
+    real_augment = PolarisCopycatAugmentor.augment
+
+    def recording(self, features, targets, scenario=None):
+        out_features, out_targets = real_augment(self, features, targets, scenario)
+        before, after = features["polaris"].sample(), out_features["polaris"].sample()
+        changed.append(not np.array_equal(np.asarray(targets["trajectory"].data), np.asarray(out_targets["trajectory"].data))
+                       or not np.array_equal(before.agent_history_valid, after.agent_history_valid))
+        return out_features, out_targets
+
+    monkeypatch.setattr(PolarisCopycatAugmentor, "augment", recording)
     exported = _run(_overrides(scenario_dir, path, "py_func=train", "data_augmentation=[polaris_copycat]"))
     assert exported.is_file()
     assert {p: p.stat().st_mtime_ns for p in path.rglob("*.gz")} == stamps  # read, not recomputed
+    assert len(changed) == 3  # every training sample (3 of the 4 scenarios; 1 is validation) went through it
+    assert any(changed)  # and the seeded run perturbed or hid the ego's past of at least one
 
 
 def test_training_from_a_partly_damaged_cache_reports_it_and_the_planner_runs_the_result(cache, scenario_dir,
                                                                                            tmp_path, caplog):
-    path, _ = cache
+    path, _, _ = cache
     damaged = tmp_path / "damaged_cache"
     shutil.copytree(path, damaged)
     files = sorted(damaged.rglob("polaris.gz"))  # <cache>/<log>/<type>/<token>/polaris.gz
@@ -108,7 +128,7 @@ def test_training_from_a_partly_damaged_cache_reports_it_and_the_planner_runs_th
 
 
 def test_trainable_parts_reach_the_lightning_module(cache, scenario_dir):
-    path, _ = cache
+    path, _, _ = cache
     exported = _run(_overrides(scenario_dir, path, "py_func=train", "cache.use_cache_without_dataset=true",
                                "polaris_training.trainable=[decoder,refinements]"))
     recorded = torch.load(exported.parent / "checkpoints" / "last.ckpt", weights_only=True)["optim_config"]
@@ -119,13 +139,13 @@ def test_trainable_parts_reach_the_lightning_module(cache, scenario_dir):
 
 
 def test_unsupported_py_func_is_named(cache, scenario_dir):
-    path, _ = cache
+    path, _, _ = cache
     with pytest.raises(ValueError, match="py_func=test is not supported"):
         _run(_overrides(scenario_dir, path, "py_func=test"))
 
 
 def test_ddp_on_two_cpu_processes(cache, scenario_dir, env):
-    path, _ = cache
+    path, _, _ = cache
     group = env / "ddp_exp"
     # Through the console script when installed: DDP re-runs sys.argv[0], which must be a real path.
     script = shutil.which("nuplan_run_training", path=str(Path(sys.executable).parent))

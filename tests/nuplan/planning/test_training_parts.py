@@ -172,7 +172,18 @@ def test_copycat_augmentor_moves_the_ego_future_with_the_perturbation():
     lane_after = out.map_points_xy[0, 0]
     np.testing.assert_allclose(np.linalg.norm(moved[0, :2] - lane_after), np.linalg.norm(future[0, :2] - lane_before),
                                atol=1e-4)
-    assert always.augmentation_probability.param == 1.0 and always.required_targets == ["trajectory"]
-    assert PolarisCopycatAugmentor(perturb_history="drift").config().perturb_history == "drift"
+    # the devkit's probability scaling sets the attribute the parameter names: at 0 nothing moves any more
+    scaled = always.augmentation_probability
+    setattr(always, scaled.param_name, 0.0)
+    np.testing.assert_array_equal(always.augment(features, targets)[1]["trajectory"].data, future.astype(np.float32))
+    # rigid: the ego's past keeps its ego-frame shape; drift: its oldest step stays where the expert was
+    moves = dict(augment_prob=1.0, history_dropout_prob=0.0, max_position_offset=2.0)
+    torch.manual_seed(0)  # the augmentors' generators are seeded from torch's seed: a fixed offset
+    rigid = PolarisCopycatAugmentor(**moves).augment(features, targets)[0]["polaris"].sample()
+    drift = PolarisCopycatAugmentor(perturb_history="drift", **moves).augment(features, targets)[0]["polaris"].sample()
+    np.testing.assert_allclose(rigid.agent_history_xy[0], sample.agent_history_xy[0])
+    np.testing.assert_allclose(drift.agent_history_xy[0, -1], sample.agent_history_xy[0, -1], atol=1e-5)
+    oldest_moved = drift.agent_history_xy[0, 0] - sample.agent_history_xy[0, 0]
+    assert np.linalg.norm(oldest_moved) > 0.05  # re-expressed in the offset frame, not carried along
     with pytest.raises(ValueError, match="perturb_history"):
         PolarisCopycatAugmentor(perturb_history="bent")
