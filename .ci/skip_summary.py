@@ -43,7 +43,7 @@ def summarize(lines: List[str]) -> str:
         if path not in files[title]:
             files[title].append(path)
     total = sum(counts.values()) + sum(int(o.split()[0]) for o in other)
-    out = [f"== not tested in this run: {total} skipped =="]
+    out = [f"== not tested in this run: {total} skipped (a module skipped at import counts once) =="]
     for title, count in counts.items():
         if count:
             where = ", ".join(Path(p).name for p in files[title][:4]) + (" ..." if len(files[title]) > 4 else "")

@@ -36,7 +36,7 @@ def _summary_module():
 def test_skips_are_grouped_by_reason_with_counts_and_files():
     text = _summary_module().summarize(LOG.splitlines())
     lines = text.splitlines()
-    assert lines[0] == "== not tested in this run: 13 skipped =="
+    assert lines[0] == "== not tested in this run: 13 skipped (a module skipped at import counts once) =="
     assert any(line.split()[0] == "2" and "nuplan-devkit" in line and "2 files: test_map.py, test_planner.py" in line
                for line in lines)
     assert any(line.split()[0] == "2" and "av2 package" in line for line in lines)
@@ -66,7 +66,7 @@ def test_ci_run_keeps_pytests_output_and_exit_status_and_ends_with_the_summary(t
     out = done.stdout.splitlines()
     assert out[0] == 'pip install torch==2.13.0 -e .[test]'
     assert "1 failed, 10 passed, 13 skipped in 3.21s" in out
-    assert out.index("1 failed, 10 passed, 13 skipped in 3.21s") < out.index("== not tested in this run: 13 skipped ==")
+    assert out.index("1 failed, 10 passed, 13 skipped in 3.21s") < out.index("== not tested in this run: 13 skipped (a module skipped at import counts once) ==")
 
 
 def test_hypothesis_is_derandomized_on_ci_and_the_profile_in_force_matches_the_environment():
