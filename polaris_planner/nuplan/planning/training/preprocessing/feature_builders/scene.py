@@ -25,14 +25,14 @@ from polaris_planner.features.agents import right_window
 from polaris_planner.features.config import FeatureConfig
 from polaris_planner.features.map_window import MapWindow
 from polaris_planner.features.snapshot import Futures, MapElement, SceneSnapshot, SnapshotMap
-from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.map_elements import (
-    DevkitRoadblockGraph,
-    map_elements_near,
-)
 from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.history_grid import (
     TimeGrid,
     agent_histories,
     history_slots,
+)
+from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.map_elements import (
+    DevkitRoadblockGraph,
+    map_elements_near,
 )
 from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.observations import (
     FrameCache,
