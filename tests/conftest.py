@@ -7,10 +7,12 @@ import os
 from hypothesis import settings
 
 TRUTHY = ("1", "true", "yes", "on")
+# Both start from Hypothesis' own defaults, whichever profile was loaded before (this module may run twice).
+BASE = settings.get_profile("default")
 # CI: the same examples every run (a red build is reproducible, never a lucky draw), nothing stored.
-settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.register_profile("ci", BASE, derandomize=True, database=None, print_blob=True)
 # Elsewhere: random examples, and a failure prints the blob that replays it (@reproduce_failure).
-settings.register_profile("dev", print_blob=True)
+settings.register_profile("dev", BASE, derandomize=False, print_blob=True)
 
 
 def hypothesis_profile(environ=os.environ) -> str:
