@@ -47,7 +47,7 @@ def summarize(lines: List[str]) -> str:
     for title, count in counts.items():
         if count:
             where = ", ".join(Path(p).name for p in files[title][:4]) + (" ..." if len(files[title]) > 4 else "")
-            out.append(f"  {count:4d}  {title}  [{len(files[title])} files: {where}]")
+            out.append(f"  {count:4d}  {title}  [{len(files[title])} file(s): {where}]")
     out += other
     return "\n".join(out)
 

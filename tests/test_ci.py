@@ -37,7 +37,7 @@ def test_skips_are_grouped_by_reason_with_counts_and_files():
     text = _summary_module().summarize(LOG.splitlines())
     lines = text.splitlines()
     assert lines[0] == "== not tested in this run: 13 skipped (a module skipped at import counts once) =="
-    assert any(line.split()[0] == "2" and "nuplan-devkit" in line and "2 files: test_map.py, test_planner.py" in line
+    assert any(line.split()[0] == "2" and "nuplan-devkit" in line and "2 file(s): test_map.py, test_planner.py" in line
                for line in lines)
     assert any(line.split()[0] == "2" and "av2 package" in line for line in lines)
     assert any(line.split()[0] == "1" and "scikit-learn" in line for line in lines)
