@@ -8,6 +8,7 @@ is reported at once, each naming the field and element that is wrong.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import numbers
 from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence, Tuple
@@ -15,12 +16,12 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from polaris_planner.scene.errors import ScenarioFormatError
+from polaris_planner.scene.overlaps import overlapping_lanes
 from polaris_planner.scene.schema import (
     DT,
     FORMAT_VERSION,
-    FUTURE_STEPS,
     HISTORY_STEPS,
-    SIMULATION_STEPS,
+    MIN_SIMULATED_STEPS,
     EgoTrack,
     Lane,
     LightStatus,
@@ -45,32 +46,35 @@ AREA_LAYERS: Tuple[str, ...] = (
     "intersections",
 )
 
+logger = logging.getLogger(__name__)
+
 _MIN_POLYLINE_POINTS = 2
+_NAMED_OVERLAPS = 5  # overlapping pairs named in the warning
 _MIN_POLYGON_POINTS = 3
 
 
 @dataclass(frozen=True)
 class ValidationLimits:
-    """What a log must satisfy. Defaults: nuPlan's 10 Hz, 2 s history, 15 s simulated, 8 s future."""
+    """What a log must satisfy. Defaults: nuPlan's 10 Hz, 2 s of history, at least one simulated step
+    (the simulation then runs min(scenario_duration, what the log holds))."""
 
     history_steps: int = HISTORY_STEPS
-    simulation_steps: int = SIMULATION_STEPS
-    future_steps: int = FUTURE_STEPS
+    simulated_steps: int = MIN_SIMULATED_STEPS
     step_us: int = round(DT * 1e6)
     # Recorded 10 Hz logs jitter by a few milliseconds (nuPlan's lidar sweeps); 20 Hz or 5 Hz must fail.
     step_tolerance_us: int = 20_000
 
     @property
     def min_steps_from_start(self) -> int:
-        """Steps from start_index on: the simulated interval's end points plus the expert future."""
-        return self.simulation_steps + self.future_steps + 1
+        """Steps from start_index on: the start itself plus the simulated steps."""
+        return self.simulated_steps + 1
 
 
 DEFAULT_LIMITS = ValidationLimits()
 
 
 def is_simulatable(num_steps: int, start_index: int, limits: ValidationLimits = DEFAULT_LIMITS) -> bool:
-    """Whether a log of this length is long enough for a full closed-loop run and open-loop scoring."""
+    """Whether a log has the planner's history and at least one step to simulate."""
     return start_index >= limits.history_steps and num_steps - start_index >= limits.min_steps_from_start
 
 
@@ -276,8 +280,8 @@ def _check_timing(scenario: Scenario, require_simulation_length: bool, limits: V
     if after < limits.min_steps_from_start:
         problems.add(
             f"log too short: {after} steps from start_index {start} on, need >= {limits.min_steps_from_start} "
-            f"({limits.simulation_steps * DT:.1f} s simulated + {limits.future_steps * DT:.1f} s expert future); "
-            "pass require_simulation_length=False to store a short (forecasting) log"
+            f"(at least {limits.simulated_steps} simulated step after the start); "
+            "pass require_simulation_length=False to store a log that cannot be simulated"
         )
 
 
@@ -383,6 +387,13 @@ def _check_references(scenario: Scenario, require_simulation_length: bool, probl
             other = getattr(lane, relation)
             if other is not None and other not in lanes:
                 problems.add(f"{where}: {relation} {other!r} is not a lane")
+        if lane.traffic_light_controlled and not lane.is_connector:
+            connectors = [other for other in lane.successors if other in lanes and lanes[other].is_connector]
+            problems.add(
+                f"{where}: traffic_light_controlled (or given a light) but an ordinary lane; lights belong on the "
+                "lane connectors they release, as in nuPlan, where the devkit's IDM and metrics look them up: "
+                f"set the light on its successor connectors {connectors} instead"
+            )
     for block in map_data.roadblocks:
         where = f"roadblock {block.id!r}"
         if not block.lane_ids:
@@ -440,3 +451,17 @@ def validate_scenario(
     _check_values(scenario, problems)
     _check_references(scenario, require_simulation_length, problems)
     problems.raise_if_any(source)
+    _warn_overlapping_lanes(scenario.map, source)
+
+
+def _warn_overlapping_lanes(map_data: MapData, source: Optional[str]) -> None:
+    """Overlapping ordinary lanes are valid (recorded merges) but differ from nuPlan's map model: say where."""
+    overlaps = overlapping_lanes(map_data)
+    if overlaps:
+        named = ", ".join(f"{o.first!r}/{o.second!r} ({o.area:.1f} m^2)" for o in overlaps[:_NAMED_OVERLAPS])
+        more = f" and {len(overlaps) - _NAMED_OVERLAPS} more" if len(overlaps) > _NAMED_OVERLAPS else ""
+        logger.warning(
+            "%smap %r: %d pairs of ordinary lanes overlap: %s%s; the nuPlan bridge gives each point of an overlap "
+            "to the lane whose centerline is nearest (nuPlan models merges and splits as lane connectors)",
+            f"{source}: " if source else "", map_data.name, len(overlaps), named, more,
+        )

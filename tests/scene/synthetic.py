@@ -13,6 +13,7 @@ LANE_WIDTH = 3.5
 SPEED = 10.0
 STEPS = 251  # 2 s history + 15 s simulated + 8 s future, both ends included
 START_INDEX = 20
+NO_SIMULATED_STEP = START_INDEX + 1  # a log ending at its start: nothing to simulate
 T0_US = 1_600_000_000_000_000
 
 
@@ -70,4 +71,4 @@ def synthetic_builder(steps: int = STEPS, start_index: int = START_INDEX, token:
 
 
 def synthetic_scenario(**kwargs) -> Scenario:
-    return synthetic_builder(**kwargs).build(require_simulation_length=kwargs.get("steps", STEPS) >= STEPS)
+    return synthetic_builder(**kwargs).build(require_simulation_length=kwargs.get("steps", STEPS) > NO_SIMULATED_STEP)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from polaris_planner.scene import ScenarioFormatError, list_scenarios, save_scenario
-from tests.scene.synthetic import STEPS, START_INDEX, T0_US, synthetic_scenario
+from tests.scene.synthetic import NO_SIMULATED_STEP, STEPS, START_INDEX, T0_US, synthetic_scenario
 
 
 @pytest.fixture
@@ -16,7 +16,7 @@ def folder(tmp_path):
     save_scenario(synthetic_scenario(token="bbbb"), tmp_path / "b.polaris.npz")
     (tmp_path / "nested").mkdir()
     save_scenario(synthetic_scenario(token="aaaa"), tmp_path / "nested" / "a.polaris.npz")
-    save_scenario(synthetic_scenario(steps=60, token="cccc"), tmp_path / "c.polaris.npz", require_simulation_length=False)
+    save_scenario(synthetic_scenario(steps=NO_SIMULATED_STEP, token="cccc"), tmp_path / "c.polaris.npz", require_simulation_length=False)
     (tmp_path / "notes.txt").write_text("not a scenario")
     return tmp_path
 

@@ -23,7 +23,7 @@ from polaris_planner.scene import (
 )
 from polaris_planner.scene import storage
 from polaris_planner.scene.schema import FORMAT_VERSION
-from tests.scene.synthetic import ORIGIN, synthetic_scenario
+from tests.scene.synthetic import NO_SIMULATED_STEP, ORIGIN, synthetic_scenario
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +107,7 @@ def test_file_is_readable_with_numpy_and_json_alone(scenario, saved):
 
 
 def test_short_log_needs_the_flag_on_load(tmp_path):
-    short = synthetic_scenario(steps=60)
+    short = synthetic_scenario(steps=NO_SIMULATED_STEP)
     path = save_scenario(short, tmp_path / "short.polaris.npz", require_simulation_length=False)
     with pytest.raises(ScenarioFormatError, match="log too short.*require_simulation_length=False"):
         load_scenario(path)
@@ -115,7 +115,7 @@ def test_short_log_needs_the_flag_on_load(tmp_path):
 
 
 def test_save_refuses_invalid_scenario_and_writes_nothing(tmp_path):
-    short = synthetic_scenario(steps=60)
+    short = synthetic_scenario(steps=NO_SIMULATED_STEP)
     with pytest.raises(ScenarioFormatError, match="log too short"):
         save_scenario(short, tmp_path / "short.polaris.npz")
     assert list(tmp_path.iterdir()) == []

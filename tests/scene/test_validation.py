@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import copy
+import logging
 import pickle
+
 import numpy as np
 import pytest
 
 from polaris_planner.scene import ScenarioFormatError, validate_scenario
+from polaris_planner.scene.overlaps import overlapping_lanes
 from polaris_planner.scene.schema import PolygonArea, Scenario, VehicleParameters
-from tests.scene.synthetic import synthetic_scenario
+from tests.scene.synthetic import synthetic_builder, synthetic_scenario
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +61,7 @@ CASES = {
     "non-monotonic timestamps": (lambda s: s.timestamps_us.__setitem__(5, s.timestamps_us[3]), "timestamps_us: not increasing: step 4 -> 5"),
     "20 Hz timestamps": (lambda s: _retime(s, 50_000), "timestamps_us: not 10 Hz: step 0 -> 1 is 50000 us, expected 100000 +- 20000 us"),
     "too little history": (lambda s: _set(s, start_index=10), "log too short: start_index 10 leaves 10 history steps, need >= 20"),
-    "too little future": (lambda s: _set(s, start_index=30), "log too short: 221 steps from start_index 30 on, need >= 231"),
+    "no step to simulate": (lambda s: _set(s, start_index=250), "log too short: 1 steps from start_index 250 on, need >= 2"),
     "start outside log": (lambda s: _set(s, start_index=400), "start_index 400 is outside the log's 251 steps"),
     "non-finite ego pose": (lambda s: _nan_at(s.ego.pose, (7, 1)), "ego.pose: 1 non-finite values (first at index (7, 1))"),
     "non-finite track velocity": (lambda s: _nan_at(s.tracks.velocity, (2, 3, 0)), "tracks.velocity: 1 non-finite values (first at index (2, 3, 0))"),
@@ -124,3 +127,29 @@ def test_format_error_survives_pickling_with_its_problems():
     error = ScenarioFormatError(["lane '3'.centerline: NaN", "route: empty"], source="x.polaris.npz")
     copy = pickle.loads(pickle.dumps(error))
     assert copy.problems == error.problems and copy.source == error.source and str(copy) == str(error)
+
+
+def test_a_light_on_an_ordinary_lane_is_refused_and_names_the_connectors_to_use(base):
+    scenario = copy.deepcopy(base)
+    scenario.traffic_lights.lane_ids[0] = "a2"  # the approach lane of connector c2
+    _lane(scenario, "a2").traffic_light_controlled = True
+    with pytest.raises(ScenarioFormatError) as caught:
+        validate_scenario(scenario)
+    assert caught.value.problems == [
+        "lane 'a2': traffic_light_controlled (or given a light) but an ordinary lane; lights belong on the lane "
+        "connectors they release, as in nuPlan, where the devkit's IDM and metrics look them up: set the light "
+        "on its successor connectors ['c2'] instead"
+    ]
+
+
+def test_overlapping_ordinary_lanes_are_valid_but_named_in_a_warning(caplog):
+    from tests.scene.synthetic import ORIGIN
+
+    merging = np.array([[100.0, -8.0], [140.0, -2.0], [200.0, -2.0]]) + ORIGIN  # joins lane a2 from the right
+    builder = synthetic_builder().add_lane("ramp", centerline=merging, width=3.5, successors=["c2"])
+    with caplog.at_level(logging.WARNING, logger="polaris_planner.scene.validation"):
+        scenario = builder.build()
+    (record,) = caplog.records
+    assert "1 pairs of ordinary lanes overlap: 'a2'/'ramp'" in record.getMessage()
+    assert [(o.first, o.second) for o in overlapping_lanes(scenario.map)] == [("a2", "ramp")]
+    assert 195.0 < overlapping_lanes(scenario.map)[0].area < 260.0  # 60 m x 3.25 m side by side, plus the taper
