@@ -10,7 +10,8 @@ generate_per_type: 2       # generated scenarios per type
 generate_types: null       # types to generate; null = every type the generator supports
 use_file_vehicle: true     # simulate each log's own ego geometry; false applies vehicle_parameters to all
 skip_invalid_files: false  # skip unreadable files (with a warning) instead of failing
-scenario_duration: 15.0    # [s] simulated span from the scenario start (the devkit's default 15 s)
+scenario_duration: 15.0    # [s] simulated span from the scenario start (the devkit's default 15 s); shorter logs: what they hold
+min_expert_future: 0.5     # [s] log kept after the last simulated step (the devkit's log replay samples every 0.5 s)
 
 defaults:
   - vehicle_parameters: nuplan_vehicle_parameters

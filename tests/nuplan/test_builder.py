@@ -13,7 +13,7 @@ pytest.importorskip("nuplan", reason=DEVKIT_REASON)
 
 from nuplan.planning.utils.multithreading.worker_sequential import Sequential  # noqa: E402
 
-from polaris_planner.nuplan.map.factory import PolarisMapFactory  # noqa: E402
+from polaris_planner.nuplan.map.factory import PolarisMapFactory, map_key  # noqa: E402
 from polaris_planner.nuplan.scenario_builder.builder import PolarisScenarioBuilder  # noqa: E402
 from polaris_planner.worlds.generator import generate_scenarios, scenario_token  # noqa: E402
 
@@ -40,8 +40,9 @@ def test_selection_by_type_token_log_and_map(builder, generated):
     log_name = generated[3].metadata.log_name
     assert tokens_of(_build(builder, scenario_tokens=[[log_name, generated[3].metadata.token]])) == [generated[3].metadata.token]
     assert [s.log_name for s in _build(builder, log_names=[log_name])] == [log_name]
-    map_name = generated[2].metadata.map_name
-    assert [s.map_api.map_name for s in _build(builder, map_names=[map_name])] == [map_name]
+    map_name, token = generated[2].metadata.map_name, generated[2].metadata.token
+    (selected,) = _build(builder, map_names=[map_name])
+    assert (selected.map_name, selected.map_api.map_name) == (map_name, map_key(map_name, token))
 
 
 def test_counts_per_type_and_in_total(builder):
@@ -97,8 +98,9 @@ def test_builder_and_scenarios_pickle(builder):
 
 def test_map_factory_resolves_names_from_the_folder(scenario_dir, generated):
     factory = PolarisScenarioBuilder(path=scenario_dir).get_map_factory()
-    name = generated[1].metadata.map_name
-    assert factory.build_map_from_name(name).map_name == name
+    name, token = generated[1].metadata.map_name, generated[1].metadata.token
+    assert factory.build_map_from_name(map_key(name, token)).map_name == map_key(name, token)
+    assert factory.build_map_from_name(name).map_name == map_key(name, token)  # a name only one scenario uses
     with pytest.raises(ValueError, match="scenario_builder.path"):
         PolarisMapFactory().build_map_from_name("no-such-map")
 

@@ -69,3 +69,13 @@ def test_script_path_keeps_the_console_script_so_ddp_can_rerun_it(monkeypatch, t
     assert launcher.script_path("nuplan_run_training") == str(script)
     monkeypatch.setattr(launcher.sys, "argv", ["-c"])
     assert launcher.script_path("nuplan_run_training") == "nuplan_run_training"
+
+
+def test_closed_loop_on_our_builder_gets_the_scenario_vehicle_controller():
+    ours = ["+simulation=closed_loop_reactive_agents", "scenario_builder=polaris_synthetic"]
+    assert "ego_controller=polaris_two_stage_controller" in build_overrides(ours, SIMULATION, with_tuplan=False)
+    chosen = build_overrides([*ours, "ego_controller=perfect_tracking_controller"], SIMULATION, with_tuplan=False)
+    assert "ego_controller=polaris_two_stage_controller" not in chosen
+    for other in (["+simulation=open_loop_boxes", "scenario_builder=polaris_synthetic"],
+                  ["+simulation=closed_loop_reactive_agents", "scenario_builder=nuplan"]):
+        assert not any(arg.startswith("ego_controller=") for arg in build_overrides(other, SIMULATION, with_tuplan=False))

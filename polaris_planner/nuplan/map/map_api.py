@@ -8,6 +8,10 @@ several objects contain the point, unknown ids give None, unsupported layers rai
 The DRIVABLE_AREA layer is the union of the file's drivable areas, intersections, car parks and all
 roadblock outlines (a lane is always drivable), as the devkit joins road segments, intersections,
 generic drivable areas and car parks. The map is vector-only: it has no raster layers.
+On nuPlan's maps ordinary lanes never overlap (merges and splits are lane connectors) and the metrics
+ask for THE lane or roadblock under the ego; recorded maps overlap at merges, so a point inside several
+lanes (roadblocks) belongs to the one whose centerline (nearest lane centerline) is nearest, and LANE
+and ROADBLOCK point queries return at most one object, as on nuPlan's maps.
 """
 
 from __future__ import annotations
@@ -52,6 +56,8 @@ OBJECT_LAYERS: Tuple[SemanticMapLayer, ...] = (
     SemanticMapLayer.CARPARK_AREA,
     SemanticMapLayer.PUDO,
 )
+# Layers whose objects never overlap on nuPlan's maps: a point query returns at most one of them.
+EXCLUSIVE_LAYERS: Tuple[SemanticMapLayer, ...] = (SemanticMapLayer.LANE, SemanticMapLayer.ROADBLOCK)
 # Layers that only answer geometric queries (is_in_layer, distances).
 GEOMETRY_ONLY_LAYERS: Tuple[SemanticMapLayer, ...] = (SemanticMapLayer.DRIVABLE_AREA, SemanticMapLayer.TURN_STOP)
 
@@ -61,6 +67,9 @@ class MapSource(Protocol):
 
     def load_map_data(self) -> MapData:
         """The vector map."""
+
+    def map_key(self) -> str:
+        """The name the map is served under (unique per geometry)."""
 
 
 @dataclass
@@ -114,9 +123,11 @@ def _lit_connector_points(data: MapData) -> List[Point]:
 class PolarisMap(AbstractMap):
     """AbstractMap of one synthetic scenario map."""
 
-    def __init__(self, map_data: MapData, source: Optional[MapSource] = None):
+    def __init__(self, map_data: MapData, source: Optional[MapSource] = None, name: Optional[str] = None):
+        """`name` is the served map name (a source's key); the file's map name by default."""
         self._data = map_data
         self._source = source
+        self._name = name if name is not None else map_data.name
         self._objects: Dict[SemanticMapLayer, Dict[str, MapObject]] = {layer: {} for layer in OBJECT_LAYERS}
         self._lane_edges: Dict[str, LaneGraphEdgeMapObject] = {}
         self._blocks: Dict[str, PolarisRoadBlock] = {}
@@ -234,7 +245,7 @@ class PolarisMap(AbstractMap):
     # ---- AbstractMap --------------------------------------------------------------------------------
     @property
     def map_name(self) -> str:
-        return self._data.name
+        return self._name
 
     def get_available_map_objects(self) -> List[SemanticMapLayer]:
         return list(OBJECT_LAYERS)
@@ -263,7 +274,17 @@ class PolarisMap(AbstractMap):
 
     def get_all_map_objects(self, point: Point2D, layer: SemanticMapLayer) -> List[MapObject]:
         objects = self._object_layer(layer)
-        return [objects[key] for key in self._indexes[layer].containing(Point(point.x, point.y))]
+        query = Point(point.x, point.y)
+        found = [objects[key] for key in self._indexes[layer].containing(query)]
+        if len(found) > 1 and layer in EXCLUSIVE_LAYERS:
+            return [min(found, key=lambda obj: self._centerline_distance(obj, query))]
+        return found
+
+    @staticmethod
+    def _centerline_distance(obj: MapObject, point: Point) -> float:
+        """Distance to a lane's centerline, or to the nearest centerline of a roadblock's lanes."""
+        edges = obj.interior_edges if isinstance(obj, PolarisRoadBlock) else [obj]
+        return min(edge.baseline_path.linestring.distance(point) for edge in edges)
 
     def get_one_map_object(self, point: Point2D, layer: SemanticMapLayer) -> Optional[MapObject]:
         found = self.get_all_map_objects(point, layer)
@@ -305,4 +326,4 @@ class PolarisMap(AbstractMap):
 @lru_cache(maxsize=32)
 def map_from_source(source: MapSource) -> PolarisMap:
     """One map per source and process: unpickled planners, scenarios and nuBoard share it."""
-    return PolarisMap(source.load_map_data(), source)
+    return PolarisMap(source.load_map_data(), source, source.map_key())

@@ -24,7 +24,7 @@ from nuplan.planning.scenario_builder.scenario_filter import ScenarioFilter
 from nuplan.planning.utils.multithreading.worker_pool import WorkerPool
 from nuplan.planning.utils.multithreading.worker_utils import worker_map
 
-from polaris_planner.nuplan.map.factory import PolarisMapFactory
+from polaris_planner.nuplan.map.factory import PolarisMapFactory, map_key
 from polaris_planner.nuplan.scenario_builder.filtering import (
     ScenarioDict,
     apply_filters,
@@ -33,7 +33,13 @@ from polaris_planner.nuplan.scenario_builder.filtering import (
     select_by_header,
     wanted_tokens,
 )
-from polaris_planner.nuplan.scenario_builder.scenario import DEFAULT_SCENARIO_DURATION, PolarisScenario, ScenarioHeader
+from polaris_planner.nuplan.scenario_builder.scenario import (
+    DEFAULT_MIN_EXPERT_FUTURE,
+    DEFAULT_SCENARIO_DURATION,
+    PolarisScenario,
+    ScenarioHeader,
+    SimulationSpan,
+)
 from polaris_planner.nuplan.scenario_builder.source import (
     GeneratedScenario,
     ScenarioFile,
@@ -80,6 +86,7 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
         use_file_vehicle: bool = True,
         skip_invalid_files: bool = False,
         scenario_duration: float = DEFAULT_SCENARIO_DURATION,
+        min_expert_future: float = DEFAULT_MIN_EXPERT_FUTURE,
     ):
         """
         :param path: folder of scenario files (searched recursively); None generates scenarios instead.
@@ -91,10 +98,11 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
             choice); False applies `vehicle_parameters` to every scenario, as NuPlanScenarioBuilder does.
         :param skip_invalid_files: log and skip unreadable files instead of raising.
         :param scenario_duration: [s] simulated span from the scenario start, like the devkit's scenario
-            mapping (15 s); shorter spans make quick checks, logs shorter than it end where they end.
+            mapping (15 s); shorter spans make quick checks. A shorter log is simulated for what it holds.
+        :param min_expert_future: [s] log kept after the last simulated step of a short log (the
+            devkit's log replay samples the expert every 0.5 s).
         """
-        if scenario_duration <= 0:
-            raise ValueError(f"scenario_duration must be positive, got {scenario_duration}")
+        span = SimulationSpan(float(scenario_duration), float(min_expert_future))
         if path is None and generate_per_type < 1:
             raise ValueError(f"generate_per_type must be >= 1, got {generate_per_type}")
         if not use_file_vehicle and vehicle_parameters is None:
@@ -106,7 +114,7 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
         self._vehicle_parameters = vehicle_parameters
         self._use_file_vehicle = use_file_vehicle
         self._skip_invalid_files = skip_invalid_files
-        self._scenario_duration = float(scenario_duration)
+        self._span = span
         self._map_sources: Dict[str, ScenarioSource] = {}
 
     @classmethod
@@ -121,7 +129,7 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
     def get_map_factory(self) -> AbstractMapFactory:
         if self._path is not None and not self._map_sources:
             for source, header in self._file_candidates():
-                self._map_sources[header.map_name] = source
+                self._map_sources[map_key(header.map_name, header.token)] = source
         return PolarisMapFactory(self._map_sources)
 
     # ---- candidates ---------------------------------------------------------------------------------
@@ -130,10 +138,14 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
         if not folder.is_dir():
             raise NotADirectoryError(f"scenario_builder.path={self._path}: no such folder")
         infos = list_scenarios(folder, skip_invalid=self._skip_invalid_files, progress=True)
-        short = [info for info in infos if not info.simulatable]
+        short = [info for info in infos if not (info.simulatable and self._span.iterations(info.num_steps, info.start_index) >= 2)]
         if short:
-            logger.warning("skipping %d scenario files too short to simulate (e.g. %s)", len(short), short[0].path)
-        return [(ScenarioFile(str(info.path)), _file_header(info)) for info in infos if info.simulatable]
+            logger.warning(
+                "skipping %d scenario files that cannot be simulated (< 2 s of history, or no step after the start "
+                "with %.1f s of log after it; e.g. %s)", len(short), self._span.min_expert_future, short[0].path
+            )
+        skipped = {info.path for info in short}
+        return [(ScenarioFile(str(info.path)), _file_header(info)) for info in infos if info.path not in skipped]
 
     def _recipes(self, scenario_filter: ScenarioFilter) -> List[GeneratedScenario]:
         """The generated stream, cut down by type and token before anything is generated."""
@@ -176,7 +188,7 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
         check_supported(scenario_filter)
         candidates = self._file_candidates() if self._path is not None else self._generated_candidates(scenario_filter, worker)
         for source, header in candidates:
-            self._map_sources[header.map_name] = source
+            self._map_sources[map_key(header.map_name, header.token)] = source
         selected = select_by_header(candidates, lambda c: c[1], scenario_filter)
         if not selected:
             logger.warning("no synthetic scenario passes the filter: %s", explain_empty([c[1] for c in candidates], scenario_filter))
@@ -189,7 +201,7 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
                 header,
                 vehicle,
                 single_frame=bool(scenario_filter.expand_scenarios),
-                duration=self._scenario_duration,
+                span=self._span,
             )
             scenario_dict.setdefault(header.scenario_type, []).append(scenario)
         scenario_dict = apply_filters(scenario_dict, scenario_filter)

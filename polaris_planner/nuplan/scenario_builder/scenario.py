@@ -1,7 +1,9 @@
 """`PolarisScenario`: the devkit's AbstractScenario over one synthetic scenario log.
 
-Iteration 0 is the log's `start_index`; iterations run to the last step that still has the full 8 s
-expert future (151 iterations for a 25 s log), like a nuPlan scenario's 15 s window. Past and future
+Iteration 0 is the log's `start_index`; iterations cover min(duration, what the log holds) (`SimulationSpan`):
+151 for the 15 s default on a log reaching 15.5 s past its start, fewer on a shorter recorded log, whose
+last iteration keeps `min_expert_future` (0.5 s) of log after it, the first sample of the devkit's log
+replay; the expert future there shrinks to what exists, as the devkit's getters near a log's end. Past and future
 getters follow the devkit's database semantics exactly: samples are picked with the devkit's own
 `sample_indices_with_time_horizon` over the log's rows, the current step is excluded, results are
 ordered oldest first, and requests reaching past either end of the log return only what the log has.
@@ -26,13 +28,37 @@ from nuplan.planning.scenario_builder.scenario_utils import sample_indices_with_
 from nuplan.planning.simulation.observation.observation_type import DetectionsTracks, SensorChannel, Sensors
 from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
 
-from polaris_planner.nuplan.map.factory import register_map_source
+from polaris_planner.nuplan.map.factory import map_key, register_map_source
 from polaris_planner.nuplan.map.map_api import map_from_source
 from polaris_planner.nuplan.scenario_builder.conversions import LogTables, to_vehicle_parameters
 from polaris_planner.nuplan.scenario_builder.source import CACHE_SIZE, ScenarioSource, cached_scenario
 from polaris_planner.scene.schema import DT, Scenario
 
 DEFAULT_SCENARIO_DURATION = 15.0  # [s] the devkit's default scenario duration
+# [s] log kept after the last simulated step: the devkit's log_future_planner samples the expert every
+# 0.5 s (8 s / 16 poses) and fails without one sample ahead of its last planning step.
+DEFAULT_MIN_EXPERT_FUTURE = 0.5
+
+
+@dataclass(frozen=True)
+class SimulationSpan:
+    """How much of a log is simulated: `duration` [s] from the start (the devkit's scenario duration),
+    capped by the log's end less `min_expert_future` [s]."""
+
+    duration: float = DEFAULT_SCENARIO_DURATION
+    min_expert_future: float = DEFAULT_MIN_EXPERT_FUTURE
+
+    def __post_init__(self) -> None:
+        if self.duration <= 0:
+            raise ValueError(f"scenario_duration must be positive, got {self.duration}")
+        if self.min_expert_future < 0:
+            raise ValueError(f"min_expert_future must be >= 0, got {self.min_expert_future}")
+
+    def iterations(self, num_steps: int, start_index: int) -> int:
+        """Simulated iterations (iteration 0 included) of a log; < 2 means nothing to simulate."""
+        within_duration = int(round(self.duration / DT)) + 1
+        within_log = num_steps - start_index - int(round(self.min_expert_future / DT))
+        return max(0, min(within_log, within_duration))
 
 NO_SENSORS_MESSAGE = (
     "synthetic scenarios carry no sensor data (lidar or cameras); use a tracks observation "
@@ -67,7 +93,7 @@ class ScenarioHeader:
 
 class PolarisScenario(AbstractScenario):
     """One synthetic scenario; `single_frame=True` is the devkit's expanded (one-iteration) scenario and
-    `duration` [s] caps the simulated span as the devkit's scenario mapping does."""
+    `span` sets the simulated span (the devkit's scenario duration, capped by the log)."""
 
     def __init__(
         self,
@@ -75,17 +101,17 @@ class PolarisScenario(AbstractScenario):
         header: ScenarioHeader,
         vehicle_parameters: Optional[VehicleParameters] = None,
         single_frame: bool = False,
-        duration: float = DEFAULT_SCENARIO_DURATION,
+        span: SimulationSpan = SimulationSpan(),
     ):
         self._source = source
         self._header = header
         self._vehicle_override = vehicle_parameters
         self._single_frame = single_frame
-        self._duration = duration
-        register_map_source(header.map_name, source)
+        self._span = span
+        register_map_source(map_key(header.map_name, header.token), source)
 
     def __reduce__(self) -> Tuple[Any, Tuple[Any, ...]]:
-        return self.__class__, (self._source, self._header, self._vehicle_override, self._single_frame, self._duration)
+        return self.__class__, (self._source, self._header, self._vehicle_override, self._single_frame, self._span)
 
     # ---- data ---------------------------------------------------------------------------------------
     @property
@@ -158,9 +184,8 @@ class PolarisScenario(AbstractScenario):
     def get_number_of_iterations(self) -> int:
         if self._single_frame:
             return 1
-        first, last = self.scenario_data.simulation_range
-        within_duration = int(round(self._duration / DT)) + 1
-        return max(1, min(last - first + 1, within_duration))
+        data = self.scenario_data
+        return max(1, self._span.iterations(data.num_steps, data.start_index))
 
     def get_time_point(self, iteration: int) -> TimePoint:
         return TimePoint(int(self.scenario_data.timestamps_us[self.log_index(iteration)]))

@@ -12,6 +12,7 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Optional, Union
 
+from polaris_planner.nuplan.map.factory import map_key
 from polaris_planner.scene import load_scenario
 from polaris_planner.scene.schema import MapData, Scenario
 
@@ -33,6 +34,9 @@ class ScenarioFile:
     def load_map_data(self) -> MapData:
         return cached_scenario(self).map
 
+    def map_key(self) -> str:
+        return scenario_map_key(cached_scenario(self))
+
     def describe(self) -> str:
         return self.path
 
@@ -52,11 +56,19 @@ class GeneratedScenario:
     def load_map_data(self) -> MapData:
         return cached_scenario(self).map
 
+    def map_key(self) -> str:
+        return scenario_map_key(cached_scenario(self))
+
     def describe(self) -> str:
         return f"generated {self.scenario_type} (seed {self.seed})"
 
 
 ScenarioSource = Union[ScenarioFile, GeneratedScenario]
+
+
+def scenario_map_key(scenario: Scenario) -> str:
+    """The key a scenario's map is served under (see `polaris_planner.nuplan.map.factory`)."""
+    return map_key(scenario.metadata.map_name, scenario.metadata.token)
 
 
 class _ScenarioCache:

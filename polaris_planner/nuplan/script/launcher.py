@@ -8,6 +8,10 @@ trainer that works on current Lightning). Each after two preparations:
   with `hydra.searchpath=[...]`, then the devkit's two entries (a command-line `hydra.searchpath`
   REPLACES the devkit's list, so they are re-added) and tuplan_garage's when it is installed (its
   planner and scenario-filter groups, e.g. `planner=pdm_closed_planner`);
+- closed-loop runs on our scenario builder (`+simulation=closed_loop_*` with
+  `scenario_builder=polaris_synthetic`, no `ego_controller=` given) get
+  `ego_controller=polaris_two_stage_controller`: the devkit's two-stage controller built with each
+  scenario's own ego vehicle, so a log's vehicle holds for the whole simulation;
 - environment defaults, only where unset: `NUPLAN_SIMULATION_ALLOW_ANY_BUILDER=1` (the devkit refuses
   non-nuPlan scenario builders otherwise), `NUPLAN_EXP_ROOT`, `NUPLAN_DATA_ROOT`, `NUPLAN_MAPS_ROOT`
   (the devkit's defaults; data and maps only need to exist as names for config interpolation).
@@ -37,6 +41,15 @@ DEVKIT_SEARCH_PATH: Tuple[str, ...] = (
     "pkg://nuplan.planning.script.experiments",
 )
 SEARCH_PATH_OVERRIDE = "hydra.searchpath="
+# The devkit's experiments that drive the ego with its two_stage_controller.
+CLOSED_LOOP_EXPERIMENTS: Tuple[str, ...] = (
+    "closed_loop_nonreactive_agents",
+    "closed_loop_reactive_agents",
+    "remote_closed_loop_nonreactive_agents",
+    "remote_closed_loop_reactive_agents",
+)
+OUR_SCENARIO_BUILDER = "polaris_synthetic"
+SCENARIO_VEHICLE_CONTROLLER = "polaris_two_stage_controller"
 
 
 @dataclass(frozen=True)
@@ -46,11 +59,13 @@ class EntryPoint:
     module: str
     tuplan_search_path: Tuple[str, ...]
     default_overrides: Tuple[Tuple[str, str], ...] = ()  # (group, value) added when the user sets none
+    scenario_vehicle_controller: bool = False  # closed loop on our builder: the scenario-vehicle controller
 
 
 SIMULATION = EntryPoint(
     "nuplan.planning.script.run_simulation",
     ("pkg://tuplan_garage.planning.script.config.common", "pkg://tuplan_garage.planning.script.config.simulation"),
+    scenario_vehicle_controller=True,
 )
 # The devkit's run_training composes and caches fine but its build_trainer fails with any installable
 # Lightning; the project's entry point composes the same default_training config and trains with ours.
@@ -103,6 +118,21 @@ def _parse_search_path(value: str) -> List[str]:
     return [entry.strip().strip("'\"") for entry in value.split(",") if entry.strip()]
 
 
+def _group_values(args: Sequence[str], group: str) -> List[str]:
+    """Values the arguments give a config group (`group=x`, `+group=x`, `++group=x`)."""
+    prefix = f"{group}="
+    return [arg.lstrip("+~")[len(prefix) :] for arg in args if arg.lstrip("+~").startswith(prefix)]
+
+
+def wants_scenario_vehicle_controller(args: Sequence[str]) -> bool:
+    """A closed-loop experiment on our scenario builder with no ego controller chosen by the user."""
+    return (
+        any(value in CLOSED_LOOP_EXPERIMENTS for value in _group_values(args, "simulation"))
+        and OUR_SCENARIO_BUILDER in _group_values(args, "scenario_builder")
+        and not _group_values(args, "ego_controller")
+    )
+
+
 def build_overrides(args: Sequence[str], entry: EntryPoint, with_tuplan: bool) -> List[str]:
     """The user's overrides with our search path (and default groups) put in."""
     user_entries: List[str] = []
@@ -117,8 +147,10 @@ def build_overrides(args: Sequence[str], entry: EntryPoint, with_tuplan: bool) -
         entries += entry.tuplan_search_path
     unique = list(dict.fromkeys(entries))
     for group, value in entry.default_overrides:
-        if not any(arg.lstrip("+~").startswith(f"{group}=") for arg in rest):
+        if not _group_values(rest, group):
             rest.append(f"{group}={value}")
+    if entry.scenario_vehicle_controller and wants_scenario_vehicle_controller(rest):
+        rest.append(f"ego_controller={SCENARIO_VEHICLE_CONTROLLER}")
     return [*rest, f"{SEARCH_PATH_OVERRIDE}[{','.join(unique)}]"]
 
 
