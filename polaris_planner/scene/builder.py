@@ -33,6 +33,7 @@ from polaris_planner.scene.schema import (
     VehicleParameters,
 )
 from polaris_planner.scene.topology import group_side_by_side, order_left_to_right, roadblock_links, roadblock_outline
+from polaris_planner.scene.overlaps import warn_overlapping_lanes
 from polaris_planner.scene.validation import AREA_LAYERS, validate_scenario
 
 ArrayLike = Union[np.ndarray, Sequence]
@@ -319,9 +320,10 @@ class ScenarioBuilder:
     # ------------------------------------------------------------------------------------------- building
 
     def build(self, *, require_simulation_length: bool = True) -> Scenario:
-        """Fill the defaults, validate and return the Scenario (ScenarioFormatError names what is wrong).
+        """Fill the defaults, validate and return the Scenario (ScenarioFormatError names what is wrong);
+        overlapping ordinary lanes are valid and named in a warning (`scene.overlaps`).
 
-        require_simulation_length=False accepts short logs (forecasting data) that cannot be simulated.
+        require_simulation_length=False accepts logs without history or a step to simulate.
         """
         if self._timestamps is None or self._ego is None:
             missing = [name for name, value in (("set_timestamps", self._timestamps), ("set_ego", self._ego)) if value is None]
@@ -343,6 +345,7 @@ class ScenarioBuilder:
             mission_goal=ego.pose[-1].copy() if self._mission_goal is None else self._mission_goal.copy(),
         )
         validate_scenario(scenario, require_simulation_length=require_simulation_length)
+        warn_overlapping_lanes(scenario.map)
         return scenario
 
     def _build_ego(self, times_s: np.ndarray) -> EgoTrack:

@@ -1,12 +1,14 @@
 """Ordinary lanes that overlap: recorded maps have them at merges and splits, nuPlan's maps never do
 (there, merges and splits are lane connectors). The devkit's metrics ask for THE lane under the ego
-(`get_one_map_object`), so the nuPlan bridge gives each point of an overlap to one lane; validation
-names the pairs so that a converter sees where its map differs from nuPlan's model."""
+(`get_one_map_object`), so the nuPlan bridge gives each point of an overlap to one lane. The writer
+(`ScenarioBuilder.build`) and the bridge's map name the pairs in a warning, so that a converter sees
+where its map differs from nuPlan's model; loading does not pay for the check."""
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
-from typing import List, Sequence, Set, Tuple
+from typing import List, Optional, Sequence, Set, Tuple
 
 import numpy as np
 import shapely
@@ -14,6 +16,9 @@ from shapely.geometry import Polygon
 
 from polaris_planner.scene.schema import Lane, MapData
 
+logger = logging.getLogger(__name__)
+
+NAMED_OVERLAPS = 5  # overlapping pairs named in the warning
 # [m^2] overlaps smaller than this are boundary noise between neighbours, not two lanes in one place.
 MIN_OVERLAP_AREA = 1.0
 # [m] a vertex this close to another lane's outline only touches it (shared boundaries of neighbours).
@@ -78,3 +83,17 @@ def _linked_pairs(lanes: Sequence[Lane]) -> Set[Tuple[str, str]]:
             if other is not None:
                 pairs.update({(lane.id, other), (other, lane.id)})
     return pairs
+
+
+def warn_overlapping_lanes(map_data: MapData, source: Optional[str] = None) -> List[LaneOverlap]:
+    """Log one warning naming the overlapping ordinary lanes (valid: recorded merges); returns them."""
+    overlaps = overlapping_lanes(map_data)
+    if overlaps:
+        named = ", ".join(f"{o.first!r}/{o.second!r} ({o.area:.1f} m^2)" for o in overlaps[:NAMED_OVERLAPS])
+        more = f" and {len(overlaps) - NAMED_OVERLAPS} more" if len(overlaps) > NAMED_OVERLAPS else ""
+        logger.warning(
+            "%smap %r: %d pairs of ordinary lanes overlap: %s%s; the nuPlan bridge gives each point of an overlap "
+            "to the lane whose centerline is nearest (nuPlan models merges and splits as lane connectors)",
+            f"{source}: " if source else "", map_data.name, len(overlaps), named, more,
+        )
+    return overlaps

@@ -8,7 +8,6 @@ is reported at once, each naming the field and element that is wrong.
 from __future__ import annotations
 
 import dataclasses
-import logging
 import numbers
 from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence, Tuple
@@ -16,7 +15,6 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from polaris_planner.scene.errors import ScenarioFormatError
-from polaris_planner.scene.overlaps import overlapping_lanes
 from polaris_planner.scene.schema import (
     DT,
     FORMAT_VERSION,
@@ -46,10 +44,7 @@ AREA_LAYERS: Tuple[str, ...] = (
     "intersections",
 )
 
-logger = logging.getLogger(__name__)
-
 _MIN_POLYLINE_POINTS = 2
-_NAMED_OVERLAPS = 5  # overlapping pairs named in the warning
 _MIN_POLYGON_POINTS = 3
 
 
@@ -451,17 +446,4 @@ def validate_scenario(
     _check_values(scenario, problems)
     _check_references(scenario, require_simulation_length, problems)
     problems.raise_if_any(source)
-    _warn_overlapping_lanes(scenario.map, source)
 
-
-def _warn_overlapping_lanes(map_data: MapData, source: Optional[str]) -> None:
-    """Overlapping ordinary lanes are valid (recorded merges) but differ from nuPlan's map model: say where."""
-    overlaps = overlapping_lanes(map_data)
-    if overlaps:
-        named = ", ".join(f"{o.first!r}/{o.second!r} ({o.area:.1f} m^2)" for o in overlaps[:_NAMED_OVERLAPS])
-        more = f" and {len(overlaps) - _NAMED_OVERLAPS} more" if len(overlaps) > _NAMED_OVERLAPS else ""
-        logger.warning(
-            "%smap %r: %d pairs of ordinary lanes overlap: %s%s; the nuPlan bridge gives each point of an overlap "
-            "to the lane whose centerline is nearest (nuPlan models merges and splits as lane connectors)",
-            f"{source}: " if source else "", map_data.name, len(overlaps), named, more,
-        )

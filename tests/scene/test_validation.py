@@ -142,14 +142,18 @@ def test_a_light_on_an_ordinary_lane_is_refused_and_names_the_connectors_to_use(
     ]
 
 
-def test_overlapping_ordinary_lanes_are_valid_but_named_in_a_warning(caplog):
+def test_overlapping_ordinary_lanes_are_valid_and_the_writer_names_them_in_a_warning(caplog):
     from tests.scene.synthetic import ORIGIN
 
     merging = np.array([[100.0, -8.0], [140.0, -2.0], [200.0, -2.0]]) + ORIGIN  # joins lane a2 from the right
     builder = synthetic_builder().add_lane("ramp", centerline=merging, width=3.5, successors=["c2"])
-    with caplog.at_level(logging.WARNING, logger="polaris_planner.scene.validation"):
+    with caplog.at_level(logging.WARNING, logger="polaris_planner.scene.overlaps"):
         scenario = builder.build()
     (record,) = caplog.records
     assert "1 pairs of ordinary lanes overlap: 'a2'/'ramp'" in record.getMessage()
     assert [(o.first, o.second) for o in overlapping_lanes(scenario.map)] == [("a2", "ramp")]
     assert 195.0 < overlapping_lanes(scenario.map)[0].area < 260.0  # 60 m x 3.25 m side by side, plus the taper
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="polaris_planner.scene.overlaps"):
+        validate_scenario(scenario)  # loading does not pay for the check
+    assert caplog.records == []

@@ -41,6 +41,7 @@ from polaris_planner.nuplan.map.objects import (
     PolarisStopLine,
     ring_polygon,
 )
+from polaris_planner.scene.overlaps import warn_overlapping_lanes
 from polaris_planner.scene.schema import MapData
 
 # Layers whose objects can be fetched (get_map_object / get_all_map_objects / get_proximal_map_objects).
@@ -326,4 +327,6 @@ class PolarisMap(AbstractMap):
 @lru_cache(maxsize=32)
 def map_from_source(source: MapSource) -> PolarisMap:
     """One map per source and process: unpickled planners, scenarios and nuBoard share it."""
-    return PolarisMap(source.load_map_data(), source, source.map_key())
+    map_data = source.load_map_data()
+    warn_overlapping_lanes(map_data, source.map_key())
+    return PolarisMap(map_data, source, source.map_key())
