@@ -2,7 +2,9 @@
 
 It shows how little a converter needs with ScenarioBuilder: no roadblocks, speed limits, box sizes,
 accelerations or route exist in AV2, and the builder derives or defaults each of them. AV2 logs are
-11 s long (5 s observed + 6 s future), too short to simulate, so they are stored as short logs.
+11 s long (5 s observed + 6 s future): from the current step the nuPlan bridge simulates 5.5 s closed
+loop (open-loop scores need 8 s of future). They are written with require_simulation_length=False,
+since a route derived from a short ego path can be empty.
 
     python scripts/convert_av2_scenario.py /path/to/<scenario_id> OUT_DIR [--recompute-centerlines]
 
