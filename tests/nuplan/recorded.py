@@ -39,13 +39,17 @@ def recorded_builder(
     times = 0.1 * np.arange(steps)
     ego = np.stack([ORIGIN[0] + 50.0 + SPEED * times, np.full(steps, ORIGIN[1] + shift), np.zeros(steps)], axis=1)
     builder.set_ego(ego, vehicle=SMALL_CAR)
-    builder.add_lane("main", centerline=_line([[0.0, 0.0], [130.0, 0.0]], offset), width=LANE_WIDTH, speed_limit=15.0)
+    # lanes given by their two ends, as converted maps often give straight ones
+    builder.add_lane("main", centerline=_line([[0.0, 0.0], [130.0, 0.0]], offset), width=LANE_WIDTH, speed_limit=15.0,
+                     successors=["main2"])
+    builder.add_lane("main2", centerline=_line([[130.0, 0.0], [260.0, 0.0]], offset), width=LANE_WIDTH, speed_limit=15.0,
+                     predecessors=["main", "ramp"] if ramp else ["main"])
     if ramp:
-        builder.add_lane("ramp", centerline=_line(RAMP, offset), width=LANE_WIDTH, speed_limit=15.0)
+        builder.add_lane("ramp", centerline=_line(RAMP, offset), width=LANE_WIDTH, speed_limit=15.0, successors=["main2"])
     lead = ego.copy()
     lead[:, 0] += 25.0
     builder.add_track("lead", TrackType.VEHICLE, (4.5, 1.8, 1.5), lead)
-    builder.set_route(["roadblock_main"])
+    builder.set_route(["roadblock_main", "roadblock_main2"])  # the devkit's IDM planner needs >= 2
     return builder
 
 

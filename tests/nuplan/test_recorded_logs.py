@@ -130,3 +130,16 @@ def test_scenes_of_one_city_share_its_name_and_keep_their_own_geometry(tmp_path)
         assert drawn.get_one_map_object(ego, SemanticMapLayer.LANE).id == "main"
     with pytest.raises(ValueError, match=f"map name '{CITY}' is shared by [0-9]+ scenarios, each with its own geometry"):
         PolarisMapFactory().build_map_from_name(CITY)
+
+
+def test_a_lane_given_by_its_two_ends_serves_a_discrete_path_as_dense_as_nuplans(short_dir):
+    from nuplan.planning.simulation.observation.idm.utils import create_path_from_se2
+
+    (scenario,) = _serve(short_dir)
+    baseline = scenario.map_api.get_map_object("main", SemanticMapLayer.LANE).baseline_path
+    poses = baseline.discrete_path
+    steps = np.hypot(np.diff([p.x for p in poses]), np.diff([p.y for p in poses]))
+    assert len(poses) == 131 and steps.max() <= 1.0 + 1e-9  # 130 m from two points
+    assert baseline.length == pytest.approx(130.0)
+    # the devkit's IDM agents build their path this way (it drops the last pose): two poses would fail
+    assert create_path_from_se2(poses).get_end_progress() == pytest.approx(129.0)

@@ -24,9 +24,22 @@ class PolylineSettings:
 
     curvature_distance: float = 2.0  # [m] spacing of the 3 points of the curvature estimate
     heading_distance: float = 0.5  # [m] look-ahead used for the heading of a nearest pose
+    # [m] longest step of `discrete_path`, as dense as nuPlan's baselines: the devkit's IDM agents drop
+    # a path's last pose (`create_path_from_se2`) and fail on a recorded lane given by its two ends.
+    discrete_spacing: float = 1.0
 
 
 DEFAULT_POLYLINE_SETTINGS = PolylineSettings()
+
+
+def densify(points: np.ndarray, spacing: float) -> np.ndarray:
+    """The polyline with every segment longer than `spacing` split evenly (shorter ones kept as they are)."""
+    pieces = [points[:1]]
+    for start, end in zip(points[:-1], points[1:]):
+        parts = max(1, int(math.ceil(float(np.linalg.norm(end - start)) / spacing)))
+        fractions = np.arange(1, parts + 1)[:, None] / parts
+        pieces.append(start + fractions * (end - start))
+    return np.concatenate(pieces)
 
 
 def drop_repeated_points(points: np.ndarray) -> np.ndarray:
@@ -64,7 +77,9 @@ class PolarisPolyline(PolylineMapObject):
 
     @cached_property
     def discrete_path(self) -> List[StateSE2]:
-        return list(extract_discrete_polyline(self._linestring))
+        """Poses along the polyline, no farther apart than `discrete_spacing` (the vertices stay)."""
+        dense = densify(self._points, self._settings.discrete_spacing)
+        return list(extract_discrete_polyline(LineString(dense)))
 
     def get_nearest_arc_length_from_position(self, point: Point2D) -> float:
         return float(self._linestring.project(Point(point.x, point.y)))
