@@ -10,8 +10,8 @@ roadblock outlines (a lane is always drivable), as the devkit joins road segment
 generic drivable areas and car parks. The map is vector-only: it has no raster layers.
 On nuPlan's maps ordinary lanes never overlap (merges and splits are lane connectors) and the metrics
 ask for THE lane or roadblock under the ego; recorded maps overlap at merges, so a point inside several
-lanes (roadblocks) belongs to the one whose centerline (nearest lane centerline) is nearest, and LANE
-and ROADBLOCK point queries return at most one object, as on nuPlan's maps.
+lanes belongs to the lane whose centerline is nearest (inside several roadblocks: the roadblock with the
+nearest lane centerline), and LANE and ROADBLOCK point queries return at most one object, as on nuPlan's.
 """
 
 from __future__ import annotations

@@ -138,7 +138,7 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
         if not folder.is_dir():
             raise NotADirectoryError(f"scenario_builder.path={self._path}: no such folder")
         infos = list_scenarios(folder, skip_invalid=self._skip_invalid_files, progress=True)
-        short = [info for info in infos if not (info.simulatable and self._span.iterations(info.num_steps, info.start_index) >= 2)]
+        short = [info for info in infos if not self._simulatable(info)]
         if short:
             logger.warning(
                 "skipping %d scenario files that cannot be simulated (< 2 s of history, or no step after the start "
@@ -146,6 +146,10 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
             )
         skipped = {info.path for info in short}
         return [(ScenarioFile(str(info.path)), _file_header(info)) for info in infos if info.path not in skipped]
+
+    def _simulatable(self, info: ScenarioInfo) -> bool:
+        """2 s of history and at least one step to simulate within the span."""
+        return info.simulatable and self._span.iterations(info.num_steps, info.start_index) >= 2
 
     def _recipes(self, scenario_filter: ScenarioFilter) -> List[GeneratedScenario]:
         """The generated stream, cut down by type and token before anything is generated."""

@@ -1,9 +1,10 @@
 """`PolarisScenario`: the devkit's AbstractScenario over one synthetic scenario log.
 
-Iteration 0 is the log's `start_index`; iterations cover min(duration, what the log holds) (`SimulationSpan`):
-151 for the 15 s default on a log reaching 15.5 s past its start, fewer on a shorter recorded log, whose
-last iteration keeps `min_expert_future` (0.5 s) of log after it, the first sample of the devkit's log
-replay; the expert future there shrinks to what exists, as the devkit's getters near a log's end. Past and future
+Iteration 0 is the log's `start_index`; iterations cover min(duration, what the log holds), see
+`SimulationSpan`: 151 for the 15 s default on a log reaching 15.5 s past its start, fewer on a shorter
+recorded log, whose last iteration keeps `min_expert_future` (0.5 s) of log after it, the first sample
+of the devkit's log replay; the expert future there shrinks to what exists, as the devkit's getters give
+it near a log's end. Past and future
 getters follow the devkit's database semantics exactly: samples are picked with the devkit's own
 `sample_indices_with_time_horizon` over the log's rows, the current step is excluded, results are
 ordered oldest first, and requests reaching past either end of the log return only what the log has.
@@ -59,6 +60,7 @@ class SimulationSpan:
         within_duration = int(round(self.duration / DT)) + 1
         within_log = num_steps - start_index - int(round(self.min_expert_future / DT))
         return max(0, min(within_log, within_duration))
+
 
 NO_SENSORS_MESSAGE = (
     "synthetic scenarios carry no sensor data (lidar or cameras); use a tracks observation "
