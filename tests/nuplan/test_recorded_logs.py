@@ -97,6 +97,13 @@ def test_the_file_vehicle_holds_in_the_controller_over_several_iterations(short_
     assert np.hypot(state.rear_axle.x - logged.x, state.rear_axle.y - logged.y) < 0.5  # it tracks the log
 
 
+def test_the_ilqr_tracker_gets_the_file_vehicle_wheelbase_too(short_dir):
+    (scenario,) = _serve(short_dir)
+    cfg = compose_simulation("scenario_builder=polaris_synthetic", "ego_controller/tracker=ilqr_tracker")
+    controller = instantiate(cfg.ego_controller, scenario=scenario)
+    assert controller._tracker._ilqr_solver._solver_params.wheelbase == SMALL_CAR.wheelbase
+
+
 def test_a_short_log_with_a_merge_and_its_own_car_runs_the_devkit_simulation_and_metrics(short_dir, tmp_path):
     from nuplan.planning.simulation.simulation_log import SimulationLog
 
