@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 from pathlib import Path
@@ -42,12 +43,14 @@ def scenario(converter, scenario_dir):
     return converter.convert_av2_scenario(scenario_dir)
 
 
-def test_converted_log_saves_loads_and_validates_as_a_short_log(scenario, tmp_path):
-    path = save_scenario(scenario, tmp_path / f"{scenario.metadata.token}.polaris.npz", require_simulation_length=False)
-    loaded = load_scenario(path, require_simulation_length=False)
-    assert scenario_differences(scenario, loaded) == []
+def test_converted_log_saves_loads_and_validates_as_a_simulatable_log(scenario, tmp_path):
+    """4.9 s of history and 6 s after the start: enough for the bridge to simulate (not for 8 s open loop)."""
+    path = save_scenario(scenario, tmp_path / f"{scenario.metadata.token}.polaris.npz")
+    assert scenario_differences(scenario, load_scenario(path)) == []
+    truncated = tmp_path / "truncated.polaris.npz"
     with pytest.raises(ScenarioFormatError, match="log too short"):
-        load_scenario(path)
+        save_scenario(dataclasses.replace(scenario, start_index=scenario.num_steps - 1), truncated)
+    assert not truncated.exists()
 
 
 def test_converted_log_keeps_the_recorded_content(converter, scenario, scenario_dir):
