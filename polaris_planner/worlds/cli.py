@@ -13,6 +13,7 @@ import json
 import logging
 import os
 import time
+from dataclasses import replace
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Iterable, List, Optional, Tuple
@@ -28,6 +29,7 @@ from polaris_planner.worlds.generator import (
     scenario_token,
     supported_types,
 )
+from polaris_planner.worlds.presets import PRESET_NAMES, world_preset
 
 logger = logging.getLogger(__name__)
 
@@ -52,9 +54,14 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     parser.add_argument("--workers", type=int, default=1, help="worker processes")
     parser.add_argument("--skip-existing", action="store_true",
                         help="keep files of this stream already in --out (same names) and generate only the rest")
-    parser.add_argument("--track-noise", type=float, default=0.0,
-                        help="std of box-centre noise on logged tracks in metres (heading and speed noise scale with it)")
-    parser.add_argument("--track-dropout", type=float, default=0.0,
+    parser.add_argument("--preset", choices=PRESET_NAMES, default="default",
+                        help="world configuration: 'default', or 'real-logs', the recommended training mix with "
+                        "recorded-log properties (unknown speed limits, hidden lights, resampled and split lanes, "
+                        "varying widths, kerb clutter, crowds, imperfect tracks; docs/worlds.md)")
+    parser.add_argument("--track-noise", type=float, default=None,
+                        help="std of box-centre noise on logged tracks in metres (heading and speed noise scale with it); "
+                        "any of the three track options replaces the preset's track imperfections")
+    parser.add_argument("--track-dropout", type=float, default=None,
                         help="rate per track and second of short disappearances of logged tracks")
     parser.add_argument("--perception-range", type=float, default=None,
                         help="tracks farther than this from the ego (m) are not observed")
@@ -64,19 +71,24 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
 
 
 def _config(args: argparse.Namespace) -> WorldConfig:
-    for name in ("track_noise", "track_dropout"):
-        if getattr(args, name) < 0:
-            raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    preset = world_preset(args.preset)
+    if args.track_noise is None and args.track_dropout is None and args.perception_range is None:
+        return preset
+    noise = args.track_noise or 0.0
+    dropout = args.track_dropout or 0.0
+    for name, value in (("track-noise", noise), ("track-dropout", dropout)):
+        if value < 0:
+            raise ValueError(f"--{name} must be >= 0, got {value}")
     if args.perception_range is not None and args.perception_range <= 0:
         raise ValueError(f"--perception-range must be > 0, got {args.perception_range}")
     perception = PerceptionConfig(
-        position_noise=args.track_noise,
-        heading_noise=args.track_noise * HEADING_NOISE_PER_METRE,
-        velocity_noise=args.track_noise * VELOCITY_NOISE_PER_METRE,
-        dropout_rate=args.track_dropout,
+        position_noise=noise,
+        heading_noise=noise * HEADING_NOISE_PER_METRE,
+        velocity_noise=noise * VELOCITY_NOISE_PER_METRE,
+        dropout_rate=dropout,
         perception_range=args.perception_range,
     )
-    return WorldConfig(perception=perception)
+    return replace(preset, perception=perception)
 
 
 def file_name(index: int, scenario_type: str, seed: int) -> str:

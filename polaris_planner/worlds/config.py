@@ -129,6 +129,50 @@ class PerceptionConfig:
 
 
 @dataclass(frozen=True)
+class RealismConfig:
+    """What recorded logs look like and our worlds do not (docs/worlds.md, "Log realism").
+
+    Applied to the finished, checked scenario as observation-side changes (`worlds/observation.py`):
+    the simulation, the expert and the checks run on the true world. Each `*_share` is the chance per
+    scenario of that property; all are 0 (off) by default, so default worlds stay what they were.
+    """
+
+    unknown_speed_limit_share: float = 0.0  # every lane's speed limit is unknown (None)
+    hidden_light_share: float = 0.0  # light states UNKNOWN in the log; traffic still obeys them
+    light_reveal_steps: int = 80  # steps before an unexplained red-light stop of the ego whose states stay visible
+    light_stop_reach: float = 3.0  # m from the front bumper to a red stop line: the ego is first in line
+    resample_share: float = 0.0  # lane polylines stored at a spacing drawn from `spacing_range`
+    spacing_range: Tuple[float, float] = (0.5, 3.0)  # m between stored points
+    split_share: float = 0.0  # lanes cut into serial pieces (new lanes and roadblocks) of `split_length_range`
+    split_length_range: Tuple[float, float] = (5.0, 60.0)  # m per piece
+    width_variation_share: float = 0.0  # roadblocks' outer boundaries move inward along the lane
+    max_narrowing: float = 0.5  # m, the most an outer boundary moves in
+    width_wavelength_range: Tuple[float, float] = (20.0, 120.0)  # m of one narrowing and widening
+    clutter_share: float = 0.0  # static objects (cones, bollards, parked cars) just off the kerb
+    clutter_per_100m: float = 6.0  # per 100 m of road edge, within `realism_radius` of the ego's start
+    crowd_share: float = 0.0  # extra pedestrians standing and walking on the sidewalks
+    crowd_per_100m: float = 8.0  # per 100 m of road edge, within `realism_radius` of the ego's start
+    realism_radius: float = 120.0  # m
+
+    def __post_init__(self) -> None:
+        for name in ("unknown_speed_limit_share", "hidden_light_share", "resample_share", "split_share",
+                     "width_variation_share", "clutter_share", "crowd_share"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"RealismConfig.{name} must lie in [0, 1], got {value}")
+        for name in ("spacing_range", "split_length_range", "width_wavelength_range"):
+            low, high = getattr(self, name)
+            if not 0.0 < low <= high:
+                raise ValueError(f"RealismConfig.{name} must be 0 < low <= high, got {(low, high)}")
+
+    @property
+    def enabled(self) -> bool:
+        return any(getattr(self, name) > 0.0 for name in (
+            "unknown_speed_limit_share", "hidden_light_share", "resample_share", "split_share",
+            "width_variation_share", "clutter_share", "crowd_share"))
+
+
+@dataclass(frozen=True)
 class BehaviourThresholds:
     """What counts as each scenario type's defining behaviour (tested on every generated scenario)."""
 
@@ -154,6 +198,7 @@ class WorldConfig:
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    realism: RealismConfig = field(default_factory=RealismConfig)
     comfort: ComfortBounds = field(default_factory=ComfortBounds)
     behaviour: BehaviourThresholds = field(default_factory=BehaviourThresholds)
     max_attempts: int = 12  # sub-seeds tried before giving up on a scenario

@@ -126,7 +126,7 @@ def _tracks(cast: Cast, log: SimulationLog, transform: GlobalTransform, percepti
     pose = np.stack(poses) if count else np.zeros((0, steps, 3))
     velocity = np.stack(velocities) if count else np.zeros((0, steps, 2))
     valid_arr = np.stack(valid) if count else np.zeros((0, steps), dtype=bool)
-    pose, velocity, valid_arr = _imperfect(pose, velocity, valid_arr, log.ref_xy[0], perception, rng)
+    pose, velocity, valid_arr = observe_tracks(pose, velocity, valid_arr, log.ref_xy[0], perception, rng)
     global_pose = np.concatenate([transform.points(pose[..., :2]), transform.headings(pose[..., 2])[..., None]], axis=-1)
     return Tracks(
         track_ids=ids,
@@ -150,8 +150,9 @@ def _pedestrian_heading(velocity: np.ndarray, waypoints: np.ndarray) -> np.ndarr
     return heading
 
 
-def _imperfect(pose, velocity, valid, ego_xy, perception: PerceptionConfig, rng):
-    """Box noise, short dropouts and a sensing range, each only when configured."""
+def observe_tracks(pose, velocity, valid, ego_xy, perception: PerceptionConfig, rng):
+    """Tracks (N, T, ...) as perceived: box noise, short dropouts and a sensing range around the ego's
+    positions `ego_xy` (T, 2), each only when configured (no draw from `rng` otherwise)."""
     pose, velocity, valid = pose.copy(), velocity.copy(), valid.copy()
     if perception.position_noise > 0:
         pose[..., :2] += rng.normal(0.0, perception.position_noise, pose[..., :2].shape)

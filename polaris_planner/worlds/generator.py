@@ -21,6 +21,7 @@ from polaris_planner.worlds.checks import check_scenario
 from polaris_planner.worlds.config import WorldConfig
 from polaris_planner.worlds.export import export_scenario
 from polaris_planner.worlds.mapbuild import MapBuildError
+from polaris_planner.worlds.observation import observe
 from polaris_planner.worlds.scenarios import BUILDERS, PlanError
 from polaris_planner.worlds.simulation import Simulation
 
@@ -43,6 +44,7 @@ SCENARIO_TYPES: Tuple[str, ...] = (
     "traversing_pickup_dropoff",
 )
 TOTAL_STEPS = HISTORY_STEPS + SIMULATION_STEPS + FUTURE_STEPS + 1
+REALISM_STREAM = 27  # the realism properties' own random streams: [seed, type, attempt, this, property]
 
 
 class GenerationError(RuntimeError):
@@ -82,7 +84,8 @@ def generate_scenario(scenario_type: str, seed: int, config: Optional[WorldConfi
             continue
         problems = check_scenario(scenario, config) + behaviour_problems(scenario, config)
         if not problems:
-            return scenario
+            # recorded-log properties change what is observed of the checked world, never the world
+            return observe(scenario, config, (int(seed), type_index, attempt, REALISM_STREAM)) if config.realism.enabled else scenario
         logger.debug("%s seed %d attempt %d rejected: %s", scenario_type, seed, attempt, problems)
     raise GenerationError(
         f"no valid {scenario_type} scenario for seed {seed} in {config.max_attempts} attempts; last problems: {problems}"
