@@ -7,7 +7,7 @@
 - unknown speed limits: frames where the ego moves; with every limit removed, the plan's mean speed
   over the horizon must stay within a band around the expert's.
 - kerb clutter: the same frames of a world with and without static objects at the kerb; the plan
-  must stay within a sideways error of the expert's path (the expert, on the road, ignores them).
+  must stay within a distance of the expert's path, i.e. in its lane (the expert ignores them).
 Each frame passes or fails; a probe reports the share of frames that pass, per condition.
 """
 
@@ -20,8 +20,9 @@ import numpy as np
 import torch
 
 from polaris_planner.contract import AgentType, PolarisSample, TrafficLightState
-from polaris_planner.evaluation.probes import STAGES, sideways_error
+from polaris_planner.evaluation.probes import STAGES
 from polaris_planner.evaluation.inference import predict_modes
+from polaris_planner.features.augment import drop_ego_history
 from polaris_planner.scene.schema import DT, VehicleParameters
 
 
@@ -36,15 +37,19 @@ class RealismProbeConfig:
     moving_speed: float = 2.0  # m/s: frames where the ego moves at least this fast
     horizon_s: float = 4.0  # s over which speed and sideways error are judged
     speed_ratio_range: Tuple[float, float] = (0.7, 1.3)  # planned / expert mean speed that passes
-    max_sideways_error: float = 1.0  # m from the expert's path that passes
+    max_path_offset: float = 1.0  # m from the expert's path that passes (about what a 3.5 m lane leaves a car)
+    ego_history_steps: Optional[int] = None  # as the planner option: past steps the network sees (None: all)
     batch_size: int = 16
 
     def horizon_steps(self) -> int:
         return int(round(self.horizon_s / DT))
 
 
-def _top(model: torch.nn.Module, samples: Sequence[PolarisSample], batch_size: int) -> Dict[str, np.ndarray]:
-    modes = predict_modes(model, list(samples), batch_size)
+def _top(model: torch.nn.Module, samples: Sequence[PolarisSample], config: RealismProbeConfig) -> Dict[str, np.ndarray]:
+    """(N, F, 2) top mode of each stage, the network seeing the ego's past as the planner option says."""
+    if config.ego_history_steps is not None:
+        samples = [drop_ego_history(s, config.ego_history_steps) for s in samples]
+    modes = predict_modes(model, list(samples), config.batch_size)
     return {
         "proposal": np.stack([m.proposal_xy[np.argmax(m.proposal_prob)] for m in modes]).astype(np.float64),
         "refined": np.stack([m.refined_xy[np.argmax(m.refined_prob)] for m in modes]).astype(np.float64),
@@ -90,7 +95,7 @@ def queue_probe(model: torch.nn.Module, samples: Sequence[PolarisSample], config
         return result
     result["expert"] = float(np.mean([_stays_behind(s.target_xy[0].astype(np.float64), s, lead, config) for s, lead in frames]))
     for name, change in (("lights_as_logged", lambda s: s), ("lights_hidden", hidden_lights)):
-        top = _top(model, [change(s) for s, _ in frames], config.batch_size)
+        top = _top(model, [change(s) for s, _ in frames], config)
         result[name] = {stage: float(np.mean([_stays_behind(top[stage][i], s, lead, config)
                                               for i, (s, lead) in enumerate(frames)])) for stage in STAGES}
     return result
@@ -121,7 +126,7 @@ def speed_probe(model: torch.nn.Module, samples: Sequence[PolarisSample], config
     low, high = config.speed_ratio_range
     planned = {}
     for name, change in (("limits_known", lambda s: s), ("limits_unknown", unknown_speed_limits)):
-        top = _top(model, [change(s) for s in frames], config.batch_size)
+        top = _top(model, [change(s) for s in frames], config)
         result[name] = {}
         for stage in STAGES:
             planned[name, stage] = _mean_speed(top[stage], steps)
@@ -134,16 +139,30 @@ def speed_probe(model: torch.nn.Module, samples: Sequence[PolarisSample], config
     return result
 
 
-def _max_sideways(plan: np.ndarray, sample: PolarisSample, steps: int) -> float:
-    expert = sample.target_xy[0, :steps].astype(np.float64)
-    heading = sample.target_heading[0, :steps].astype(np.float64)
-    return float(sideways_error(plan[:steps], expert, heading).max())
+def path_offset(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """(K,) distance of each point from a polyline (N, 2) whose last segment goes on ahead: how far off
+    a path a plan is, whatever its speed along it."""
+    start, end = path[:-1], path[1:]
+    delta = end - start
+    length2 = np.maximum((delta**2).sum(axis=-1), 1e-12)
+    t = ((points[:, None] - start[None]) * delta[None]).sum(axis=-1) / length2[None]
+    upper = np.ones(len(start))
+    upper[-1] = np.inf
+    t = np.clip(t, 0.0, upper[None])
+    nearest = start[None] + t[..., None] * delta[None]
+    return np.linalg.norm(points[:, None] - nearest, axis=-1).min(axis=1)
+
+
+def _max_offset(plan: np.ndarray, sample: PolarisSample, steps: int) -> float:
+    """Largest distance of the plan's first `steps` points from the expert's path (from the origin on)."""
+    expert = np.concatenate([np.zeros((1, 2)), sample.target_xy[0][sample.target_valid[0]].astype(np.float64)])
+    return float(path_offset(plan[:steps], expert).max())
 
 
 def clutter_probe(model: torch.nn.Module, pairs: Sequence[Tuple[PolarisSample, PolarisSample]],
                   config: RealismProbeConfig = RealismProbeConfig()) -> dict:
     """(clean, cluttered) samples of the same moving frames: share whose top mode stays within
-    `max_sideways_error` of the expert's path over the horizon, and the clutter in view."""
+    `max_path_offset` of the expert's path over the horizon, and how many more agents are in view."""
     steps = config.horizon_steps()
     frames = [(a, b) for a, b in pairs if _speed(a, 0) >= config.moving_speed and a.target_valid[0, :steps].all()]
     result: dict = {"frames": len(frames)}
@@ -152,12 +171,12 @@ def clutter_probe(model: torch.nn.Module, pairs: Sequence[Tuple[PolarisSample, P
     result["agents_added_in_view"] = float(np.mean([b.agent_valid.sum() - a.agent_valid.sum() for a, b in frames]))
     for name, index in (("without_clutter", 0), ("with_clutter", 1)):
         chosen = [pair[index] for pair in frames]
-        top = _top(model, chosen, config.batch_size)
+        top = _top(model, chosen, config)
         result[name] = {}
         for stage in STAGES:
-            error = np.array([_max_sideways(top[stage][i], s, steps) for i, s in enumerate(chosen)])
-            result[name][stage] = {"pass": float((error <= config.max_sideways_error).mean()),
-                                   "mean_max_sideways_m": float(error.mean())}
+            offset = np.array([_max_offset(top[stage][i], s, steps) for i, s in enumerate(chosen)])
+            result[name][stage] = {"pass": float((offset <= config.max_path_offset).mean()),
+                                   "mean_max_offset_m": float(offset.mean())}
     return result
 
 

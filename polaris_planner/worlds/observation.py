@@ -349,7 +349,7 @@ def _add_crowd(scenario: Scenario, config: WorldConfig, rng: np.random.Generator
     area = _grown_drivable_area(scenario)
     steps = scenario.num_steps
     for _ in range(_count(edges, config.realism.crowd_per_100m, rng)):
-        _, normal, k, at = _point_on_edges(edges, rng)
+        _, _, k, at = _point_on_edges(edges, rng)
         edge, side = edges[k]
         line = resample(edge, 0.5)
         line = _shift(line, np.full(len(line), side * rng.uniform(*CROWD_OFFSET_RANGE)))

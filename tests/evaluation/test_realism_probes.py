@@ -18,6 +18,7 @@ from polaris_planner.evaluation.realism_probes import (
     clutter_probe,
     hidden_lights,
     queue_lead,
+    path_offset,
     queue_probe,
     speed_probe,
     unknown_speed_limits,
@@ -38,7 +39,7 @@ def _queued(lead_x: float = 10.0, lateral: float = 0.0):
 
 def _fake_top(plan_of):
     """Stand-in for the network: `plan_of(sample)` is each sample's top mode, in every stage."""
-    def top(model, samples, batch_size):
+    def top(model, samples, config):
         plans = np.stack([plan_of(s) for s in samples]).astype(np.float64)
         return {"proposal": plans, "refined": plans}
     return top
@@ -103,9 +104,23 @@ def test_clutter_probe_measures_the_sideways_error_on_paired_frames(monkeypatch)
         sample.agent_type[1] = int(AgentType.OTHER)
     result = clutter_probe(None, list(zip(clean, cluttered)))
     assert result["frames"] == 2 and result["agents_added_in_view"] == 0.0
-    assert result["without_clutter"]["refined"] == {"pass": 1.0, "mean_max_sideways_m": 0.0}
+    assert result["without_clutter"]["refined"] == {"pass": 1.0, "mean_max_offset_m": 0.0}
     assert result["with_clutter"]["refined"]["pass"] == 0.0
-    assert result["with_clutter"]["refined"]["mean_max_sideways_m"] == pytest.approx(1.5)
+    assert result["with_clutter"]["refined"]["mean_max_offset_m"] == pytest.approx(1.5)
+
+
+def test_path_offset_ignores_speed_along_the_path():
+    path = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
+    points = np.array([[5.0, 0.5], [12.0, 4.0], [9.0, 30.0], [-3.0, 4.0]])
+    np.testing.assert_allclose(path_offset(points, path), [0.5, 2.0, 1.0, 5.0])  # the last segment goes on
+
+
+def test_the_network_sees_the_ego_past_as_the_planner_option_says(monkeypatch):
+    seen = []
+    monkeypatch.setattr(realism_probes, "predict_modes", lambda model, samples, batch_size: seen.extend(samples) or [])
+    with pytest.raises(ValueError):  # no modes came back: np.stack of nothing
+        realism_probes._top(None, [straight_sample(5.0)], RealismProbeConfig(ego_history_steps=2))
+    assert seen[0].agent_history_valid[0].tolist() == [False] * 18 + [True] * 3
 
 
 def test_script_runs_on_a_tiny_checkpoint(tmp_path, monkeypatch, capsys):
