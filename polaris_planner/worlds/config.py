@@ -153,14 +153,17 @@ class RealismConfig:
     crowd_share: float = 0.0  # extra pedestrians standing and walking on the sidewalks
     crowd_per_100m: float = 8.0  # per 100 m of road edge, within `realism_radius` of the ego's start
     realism_radius: float = 120.0  # m
+    short_track_share: float = 0.0  # tracks observed only over part of the log (they appear and vanish)
+    short_track_fraction: float = 0.3  # of the tracks of such a scenario
+    short_track_duration: Tuple[float, float] = (2.0, 12.0)  # s a short track is observed
 
     def __post_init__(self) -> None:
         for name in ("unknown_speed_limit_share", "hidden_light_share", "resample_share", "split_share",
-                     "width_variation_share", "clutter_share", "crowd_share"):
+                     "width_variation_share", "clutter_share", "crowd_share", "short_track_share", "short_track_fraction"):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"RealismConfig.{name} must lie in [0, 1], got {value}")
-        for name in ("spacing_range", "split_length_range", "width_wavelength_range"):
+        for name in ("spacing_range", "split_length_range", "width_wavelength_range", "short_track_duration"):
             low, high = getattr(self, name)
             if not 0.0 < low <= high:
                 raise ValueError(f"RealismConfig.{name} must be 0 < low <= high, got {(low, high)}")
@@ -169,7 +172,7 @@ class RealismConfig:
     def enabled(self) -> bool:
         return any(getattr(self, name) > 0.0 for name in (
             "unknown_speed_limit_share", "hidden_light_share", "resample_share", "split_share",
-            "width_variation_share", "clutter_share", "crowd_share"))
+            "width_variation_share", "clutter_share", "crowd_share", "short_track_share"))
 
 
 @dataclass(frozen=True)

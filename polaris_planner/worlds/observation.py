@@ -51,6 +51,7 @@ def observe(scenario: Scenario, config: WorldConfig, seed_material: Sequence[int
         (realism.crowd_share, _add_crowd),
         (realism.split_share, _split_lanes),
         (realism.resample_share, _resample_lanes),
+        (realism.short_track_share, _shorten_tracks),
     ]
     for index, (share, apply) in enumerate(steps):
         rng = np.random.default_rng([*map(int, seed_material), index])
@@ -377,3 +378,16 @@ def _add_crowd(scenario: Scenario, config: WorldConfig, rng: np.random.Generator
         if not _clear_of_tracks(pose, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1], scenario):
             continue
         _append_track(scenario, config, "crowd", TrackType.PEDESTRIAN, PEDESTRIAN_SIZE, pose, velocity, rng)
+
+
+def _shorten_tracks(scenario: Scenario, config: WorldConfig, rng: np.random.Generator) -> None:
+    """A share of the tracks observed only over a random stretch of the log, as a tracker's tracks
+    start late and end early (occlusion, range); the simulation's own tracks and the added ones alike."""
+    realism = config.realism
+    valid = scenario.tracks.valid
+    steps = valid.shape[1]
+    for k in np.nonzero(rng.random(valid.shape[0]) < realism.short_track_fraction)[0]:
+        begin = int(rng.integers(steps))
+        end = begin + int(round(rng.uniform(*realism.short_track_duration) / DT))
+        valid[k, :begin] = False
+        valid[k, end:] = False

@@ -28,6 +28,7 @@ PRESETS: Dict[str, WorldConfig] = {
             width_variation_share=REAL_LOG_SHARE,
             clutter_share=REAL_LOG_SHARE,
             crowd_share=REAL_LOG_SHARE,
+            short_track_share=REAL_LOG_SHARE,
         ),
     ),
 }

@@ -29,7 +29,7 @@ from polaris_planner.worlds.presets import PRESET_NAMES, world_preset
 from .conftest import generated
 
 SHARES = ("unknown_speed_limit_share", "hidden_light_share", "resample_share", "split_share", "width_variation_share",
-          "clutter_share", "crowd_share")
+          "clutter_share", "crowd_share", "short_track_share")
 
 
 def _only(*names: str, **extra) -> WorldConfig:
@@ -236,6 +236,21 @@ def test_crowds_walk_and_stand_on_the_sidewalks():
     assert not shapely.contains_xy(area, xy[:, 0], xy[:, 1]).any()
     speed = np.linalg.norm(scenario.tracks.velocity[rows, scenario.start_index], axis=-1)
     assert (speed < 0.05).any() and (speed > 0.9).any() and speed.max() < 1.6
+
+
+def test_short_tracks_appear_and_vanish():
+    scenario = observed("near_multiple_vehicles", 0, "short_track_share")
+    truth = generated("near_multiple_vehicles", 0)
+    assert np.array_equal(scenario.tracks.pose, truth.tracks.pose)
+    shortened = (scenario.tracks.valid != truth.tracks.valid).any(axis=1)
+    assert 0.15 < shortened.mean() < 0.45  # short_track_fraction 0.3
+    assert not (scenario.tracks.valid & ~truth.tracks.valid).any()
+    # every observed step of a shortened track lies in one stretch of at most 12 s
+    valid = scenario.tracks.valid[shortened]
+    valid = valid[valid.any(axis=1)]
+    first = valid.argmax(axis=1)
+    last = valid.shape[1] - 1 - valid[:, ::-1].argmax(axis=1)
+    assert len(valid) and (last - first + 1 <= round(RealismConfig().short_track_duration[1] / 0.1)).all()
 
 
 def test_preset_real_logs_and_the_cli():
