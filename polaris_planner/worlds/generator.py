@@ -93,7 +93,9 @@ def generate_scenario(scenario_type: str, seed: int, config: Optional[WorldConfi
         problems = check_scenario(scenario, config) + behaviour_problems(scenario, config)
         if not problems:
             # recorded-log properties change what is observed of the checked world, never the world
-            return observe(scenario, config, (int(seed), type_index, attempt, REALISM_STREAM)) if config.realism.enabled else scenario
+            if not config.realism.enabled:
+                return scenario
+            return observe(scenario, config, (int(seed), list(BUILDERS).index(scenario_type), attempt, REALISM_STREAM))
         logger.debug("%s seed %d attempt %d rejected: %s", scenario_type, seed, attempt, problems)
     raise GenerationError(
         f"no valid {scenario_type} scenario for seed {seed} in {config.max_attempts} attempts; last problems: {problems}"
