@@ -292,10 +292,7 @@ class Simulation:
         self._settle_speeds(lights[0])
         for t in range(steps):
             self.step = t
-            state = self._sample(rows, self.s)
-            ref, tangent = state[:, 0:2], state[:, 2:4]
-            direction = tangent / np.hypot(tangent[:, 0], tangent[:, 1])[:, None]
-            center = ref + self.center_offset[:, None] * direction
+            ref, direction, center = self._poses()
             log_ref[:, t], log_center[:, t], log_direction[:, t] = ref, center, direction
             log_kappa[:, t] = self._sample(rows, self.s, self.flat_profile)[:, 0]
             log_active[:, t] = self.active
@@ -303,15 +300,8 @@ class Simulation:
             on_crossing = self.crowd.on_crossing()
             log_ped_on[:, t] = on_crossing
             ego_lanes.append(self.vehicles[0].path.lane_at(self.s[0]))
-            obstacles = self._obstacles(ref, direction, center, lights[t], on_crossing)
-            self._decide_lane_changes(t, center, direction, obstacles)
-            accel = self._command(obstacles)
-            v_new = np.maximum(self.v + accel * DT, 0.0)
-            v_new = np.where((v_new < 0.01) & (accel <= 0.0), 0.0, v_new)
-            actual = (v_new - self.v) / DT
-            self.s = self.s + np.where(self.active, 0.5 * (self.v + v_new) * DT, 0.0)
-            log_speed[:, t], log_accel[:, t] = self.v, actual
-            self.v, self.a = np.where(self.active, v_new, 0.0), np.where(self.active, actual, 0.0)
+            log_speed[:, t] = self.v
+            log_accel[:, t] = self._drive(t, ref, direction, center, lights[t], on_crossing)
             self._retire_exited()
             self.crowd.step(lambda ped, crossing_time: self._may_cross(ped, t * DT, walk_left[t], crossing_time))
         return SimulationLog(
@@ -330,6 +320,30 @@ class Simulation:
             ego_lane_changes=self.ego_changes,
             ego_route=list(self.vehicles[0].route),
         )
+
+    def _poses(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Reference points, unit directions and box centres of the driven vehicles now."""
+        state = self._sample(np.arange(len(self.vehicles)), self.s)
+        ref, tangent = state[:, 0:2], state[:, 2:4]
+        direction = tangent / np.hypot(tangent[:, 0], tangent[:, 1])[:, None]
+        return ref, direction, ref + self.center_offset[:, None] * direction
+
+    def _drive(self, t: int, ref, direction, center, lights: np.ndarray, on_crossing: np.ndarray) -> np.ndarray:
+        """One step of every driven vehicle: obstacles, lane changes, the IDM+ command, integration.
+        Returns the acceleration actually applied (zero below standstill)."""
+        obstacles = self._obstacles(ref, direction, center, lights, on_crossing)
+        self._decide_lane_changes(t, center, direction, obstacles)
+        accel = self._command(obstacles)
+        v_new = np.maximum(self.v + accel * DT, 0.0)
+        v_new = np.where((v_new < 0.01) & (accel <= 0.0), 0.0, v_new)
+        actual = (v_new - self.v) / DT
+        self.s = self.s + np.where(self.active, 0.5 * (self.v + v_new) * DT, 0.0)
+        self.v, self.a = np.where(self.active, v_new, 0.0), np.where(self.active, actual, 0.0)
+        return actual
+
+    def _first_static(self, boxes: _Boxes) -> int:
+        """Box index of the first static object: driven vehicles and replayed ones come before."""
+        return len(boxes.xy) - len(self.crowd) - len(self.static_xy)
 
     def _others(self, center: np.ndarray, direction: np.ndarray) -> _Boxes:
         """Boxes of everyone: vehicles first, then static objects, then pedestrians."""
@@ -380,7 +394,8 @@ class Simulation:
         speed = np.maximum(boxes.velocity[jj, 0] * tan_at[:, 0] + boxes.velocity[jj, 1] * tan_at[:, 1], 0.0)
         pair_vehicle, pair_other = ii[is_obstacle], jj[is_obstacle]
         pair_gap, pair_speed = gap[is_obstacle], speed[is_obstacle]
-        pair_static = (jj[is_obstacle] >= n) & (jj[is_obstacle] < n + len(self.static_xy))
+        first_static = self._first_static(boxes)
+        pair_static = (jj[is_obstacle] >= first_static) & (jj[is_obstacle] < first_static + len(self.static_xy))
         # The ego also yields to boxes predicted to enter its corridor (crossing, merging, cutting in).
         ego_band = np.zeros(len(boxes.xy), dtype=bool)
         ego_band[jj[(ii == 0) & in_band]] = True
@@ -418,8 +433,10 @@ class Simulation:
         ego's path. The ego yields if it would get there before they are through."""
         expert, traffic = self.config.expert, self.config.traffic
         n = len(self.vehicles)
-        first_ped = n + len(self.static_xy)
-        candidates = np.nonzero(candidates_mask & ((np.arange(len(boxes.xy)) < n) | (np.arange(len(boxes.xy)) >= first_ped)))[0]
+        first_static = self._first_static(boxes)
+        first_ped = first_static + len(self.static_xy)
+        index = np.arange(len(boxes.xy))
+        candidates = np.nonzero(candidates_mask & ((index < first_static) | (index >= first_ped)))[0]
         if len(candidates) == 0:
             return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0)
         horizons = np.asarray(expert.prediction_horizons)
@@ -434,9 +451,7 @@ class Simulation:
         pts[is_vehicle] = future[:, 0:2] + self.center_offset[rows, None] * future[:, 2:4]
         vel[is_vehicle] = self.v[rows, None] * future[:, 2:4]
         direction[is_vehicle] = future[:, 2:4] / np.hypot(future[:, 2], future[:, 3])[:, None]
-        ped = who[~is_vehicle] - first_ped
-        pts[~is_vehicle] = self.crowd.xy[ped] + self.crowd.velocity[ped] * tau[~is_vehicle, None]
-        vel[~is_vehicle] = self.crowd.velocity[ped]
+        self._predict_others(who, tau, ~is_vehicle, first_ped, pts, vel, direction)
         ego = self._sample(np.zeros(1, dtype=np.int64), self.s[:1])[0]
         along = (pts[:, 0] - ego[0]) * ego[2] + (pts[:, 1] - ego[1]) * ego[3]
         s_proj, lateral, tan_at = self._project(np.zeros(len(pts), dtype=np.int64), pts, self.s[0] + along)
@@ -447,6 +462,13 @@ class Simulation:
         conflict = entering & (along > -8.0) & (gap > -0.5) & (gap < traffic.lookahead) & (arrival < tau + expert.yield_margin)
         speed = np.maximum(vel[:, 0] * tan_at[:, 0] + vel[:, 1] * tan_at[:, 1], 0.0)
         return who[conflict], np.maximum(gap[conflict], 0.0), speed[conflict]
+
+    def _predict_others(self, who, tau, mask, first_ped, pts, vel, direction) -> None:
+        """Fill in (where `mask`) where boxes `who` that no path drives will be `tau` seconds from now:
+        pedestrians walk on at constant velocity."""
+        ped = who[mask] - first_ped
+        pts[mask] = self.crowd.xy[ped] + self.crowd.velocity[ped] * tau[mask, None]
+        vel[mask] = self.crowd.velocity[ped]
 
     def _command(self, obstacles: _Obstacles) -> np.ndarray:
         """IDM+ acceleration per vehicle (see control.command); zero for vehicles that have left."""
@@ -511,15 +533,19 @@ class Simulation:
         n = len(self.vehicles)
         if len(self.crossings) == 0:
             return np.full(n, np.inf)
-        occupied = np.zeros(len(self.crossings), dtype=bool)
-        peds = self.cast.pedestrians
-        for k, ped in enumerate(peds):
-            if on_crossing[k] and ped.crossing is not None:
-                occupied[ped.crossing] = True
+        occupied = self._occupied_crossings(on_crossing)
         front = self.s + self.front
         waiting = (self.cross_in > (front - 0.2)[:, None]) & occupied[self.cross_idx] & (self.cross_in < NO_EVENT)
         gaps = np.where(waiting, self.cross_in - front[:, None] - 0.5, np.inf)
         return gaps.min(axis=1)
+
+    def _occupied_crossings(self, on_crossing: np.ndarray) -> np.ndarray:
+        """(C,) crossings with a pedestrian between their kerbs."""
+        occupied = np.zeros(len(self.crossings), dtype=bool)
+        for k, ped in enumerate(self.cast.pedestrians):
+            if on_crossing[k] and ped.crossing is not None:
+                occupied[ped.crossing] = True
+        return occupied
 
     def _dead_end_gaps(self) -> np.ndarray:
         """Where a lane ends, drivers stop a shortest lane change before its end, so that they can
@@ -634,7 +660,7 @@ class Simulation:
         rel, ext_lon, idx = (s_o - s_me)[in_lane], ext_lon[in_lane], idx[in_lane]
         along = tangent[in_lane]
         speed = np.maximum(boxes.velocity[idx, 0] * along[:, 0] + boxes.velocity[idx, 1] * along[:, 1], 0.0)
-        if ((idx >= len(self.vehicles)) & (rel > 0) & (rel - ext_lon - self.front[i] < length + 20.0)).any():
+        if ((idx >= self._first_static(boxes)) & (rel > 0) & (rel - ext_lon - self.front[i] < length + 20.0)).any():
             return np.inf  # a static object stands in the way of the manoeuvre
         v = float(self.v[i])
         # Where the lane ends (or leaves the route) drivers accept tighter gaps, except in front of the ego.

@@ -142,3 +142,18 @@ def test_a_drivable_area_whose_outline_closes_on_a_rounding_error_saves(tmp_path
     scenario = generate_scenario("changing_lane", 278103387)
     save_scenario(scenario, tmp_path / "s.polaris.npz")
     assert check_scenario(load_scenario(tmp_path / "s.polaris.npz")) == []
+
+
+# Digests of scenarios generated before the ego's driving was shared with the any-state expert
+# (worlds/expert.py). Refactors of the worlds must keep generated scenarios bit-identical; a change
+# meant to alter the worlds updates these digests and says so.
+GOLDEN_DIGESTS = {
+    ("changing_lane", 0): "36854518bfaede008ed970156426b473d995b574fa9b44e01a326d8fa005aec5",
+    ("waiting_for_pedestrian_to_cross", 0): "c6798a9557f7d5f555e7d95922bcac5fad0de0b2ac5cd214c8bae40771ca53f1",
+    ("traversing_pickup_dropoff", 1): "dfbafa667a7e5f32d9dcb05a642bbbf5496b366779fd77587fa83aa86b85e3c4",
+}
+
+
+@pytest.mark.parametrize("scenario_type,seed", sorted(GOLDEN_DIGESTS))
+def test_generated_scenarios_keep_their_bits(scenario_type, seed):
+    assert _digest(generated(scenario_type, seed)) == GOLDEN_DIGESTS[(scenario_type, seed)]
