@@ -65,6 +65,16 @@ class LaneChangeParams:
 
 
 @dataclass(frozen=True)
+class LaneReturnParams:
+    """How the expert rejoins its lane from off it (only the any-state expert, worlds/expert.py): a
+    blend like a lane change's, over `duration` seconds at the current speed."""
+
+    duration: float = 3.0  # s
+    min_length: float = 8.0  # m (from standstill)
+    max_length: float = 60.0  # m
+
+
+@dataclass(frozen=True)
 class ExpertConfig:
     """The ego: a cautious, smooth driver; its jerk limit keeps nuPlan's comfort bounds."""
 
@@ -89,6 +99,7 @@ class ExpertConfig:
     # The ego merges politely (its own headway to a new leader stays at the comfortable value)
     # and never squeezes a lane change into less than 3.7 s (lateral jerk and acceleration bounds).
     lane_change: LaneChangeParams = field(default_factory=lambda: LaneChangeParams(forced_front_headway=0.8, min_duration=3.7))
+    lane_return: LaneReturnParams = field(default_factory=LaneReturnParams)
     prediction_horizons: Tuple[float, ...] = (1.0, 2.0, 3.0)  # s ahead at which crossing conflicts are checked
     yield_margin: float = 1.5  # s: a conflict counts if the ego would arrive within this of the other
 

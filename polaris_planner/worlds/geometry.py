@@ -114,6 +114,18 @@ def curvature(xy: np.ndarray) -> np.ndarray:
     return turning(tangents(xy)) / span
 
 
+def densify(xy: np.ndarray, factor: int) -> np.ndarray:
+    """A smooth polyline through the points of a coarsely stored one (uniform Catmull-Rom spline,
+    `factor` samples per segment): curvature estimated on it is not spiked at every stored vertex."""
+    if len(xy) < 3 or factor <= 1:
+        return np.asarray(xy, dtype=np.float64)
+    padded = np.concatenate([2 * xy[:1] - xy[1:2], xy, 2 * xy[-1:] - xy[-2:-1]])
+    u = (np.arange(factor) / factor)[:, None, None]
+    p0, p1, p2, p3 = padded[:-3], padded[1:-2], padded[2:-1], padded[3:]
+    points = 0.5 * (2 * p1 + (p2 - p0) * u + (2 * p0 - 5 * p1 + 4 * p2 - p3) * u**2 + (3 * p1 - p0 - 3 * p2 + p3) * u**3)
+    return np.concatenate([points.transpose(1, 0, 2).reshape(-1, 2), xy[-1:]])
+
+
 def offset_polyline(xy: np.ndarray, offset: float) -> np.ndarray:
     """Shift a smooth polyline sideways by `offset` metres (positive = to its left)."""
     t = tangents(xy)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Dict, List, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import shapely
@@ -155,10 +155,19 @@ def path_from_lanes(
     return path
 
 
-def blend_paths(current: Path, target: Path, s_from: float, length: float, crossings: Sequence[Polygon]) -> Path:
+def blend_paths(
+    current: Path,
+    target: Path,
+    s_from: float,
+    length: float,
+    crossings: Sequence[Polygon],
+    events_from: Optional[float] = None,
+) -> Path:
     """Leave `current` at arc length `s_from` and join `target` over `length` metres.
 
-    Arc length is kept continuous at `s_from`, so a vehicle's position on the new path is unchanged."""
+    Arc length is kept continuous at `s_from`, so a vehicle's position on the new path is unchanged.
+    The target's lanes and stop lines count from `events_from` on (default: the blend's middle, where
+    a lane change crosses into the target lane; a return to a lane counts them from `s_from`)."""
     u = s_from + np.linspace(0.0, length, max(3, int(math.ceil(length / PATH_SPACING)) + 1))
     source_xy, _ = current.sample(u)
     s_guess = np.full(len(u), target.nearest_s(source_xy[0])) + (u - u[0])
@@ -177,13 +186,27 @@ def blend_paths(current: Path, target: Path, s_from: float, length: float, cross
     s_fine = s_fine - s_fine[int(before.sum())] + s_from
     xy, tangent, curvature, limit, s_origin, end = _finish(xy_fine, s_fine, limit_fine, s_fine[0], s_fine[-1])
     shift = float(s_fine[int(before.sum()) + len(blend) - 1] - s_target[-1])  # target arc length -> new
-    middle = s_from + length / 2.0
+    middle = s_from + length / 2.0 if events_from is None else events_from
     spans = [(a, min(b, middle), lane) for a, b, lane in current.lane_spans if a < middle]
     spans += [(max(a + shift, middle), b + shift, lane) for a, b, lane in target.lane_spans if b + shift > middle]
     stops = [(s, g) for s, g in current.stops if s < s_from] + [(s + shift, g) for s, g in target.stops if s + shift >= middle]
     path = Path(xy, tangent, curvature, limit, s_origin, float(s_fine[0]), end, spans, stops, [], target.dead_end)
     path.crossings = crossing_spans(path.xy, path.s, crossings)
     return path
+
+
+def offset_path(target: Path, s_at: float, offset: float, drift: float, length: float) -> Path:
+    """A path beside `target`: `offset` metres to its left at arc length `s_at` and drifting away by
+    `drift` metres per metre, for `length` metres (where a vehicle off its lane heads now; blending it
+    into `target` is the return to the lane). Lanes and speed limits are the target's alongside."""
+    u = s_at + PATH_SPACING * np.arange(int(math.ceil(length / PATH_SPACING)) + 1)
+    xy, tangent = target.sample(u)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1) / np.hypot(tangent[:, 0], tangent[:, 1])[:, None]
+    xy_fine = xy + (offset + drift * (u - s_at))[:, None] * normal
+    s_fine = s_at + arc_length(xy_fine)
+    xy_s, tangents_s, curvature, limit, s_origin, end = _finish(xy_fine, s_fine, _limits_at(target, u), s_at, s_fine[-1])
+    spans = [(max(a, s_at), b, lane) for a, b, lane in target.lane_spans if b > s_at]
+    return Path(xy_s, tangents_s, curvature, limit, s_origin, s_at, end, spans)
 
 
 def _limits_at(path: Path, s: np.ndarray) -> np.ndarray:
