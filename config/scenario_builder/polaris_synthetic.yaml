@@ -11,6 +11,7 @@ generate_types: null       # types to generate; null = every type the generator 
 use_file_vehicle: true     # simulate each log's own ego geometry; false applies vehicle_parameters to all
 skip_invalid_files: false  # skip unreadable files (with a warning) instead of failing
 scenario_duration: 15.0    # [s] simulated span from the scenario start (the devkit's default 15 s)
+start_perturbation: null   # e.g. {lateral: 1.5, heading: 0.2, speed: 0.3, seed: 0}: seeded random start off the log
 
 defaults:
   - vehicle_parameters: nuplan_vehicle_parameters

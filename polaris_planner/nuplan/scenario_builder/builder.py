@@ -33,6 +33,7 @@ from polaris_planner.nuplan.scenario_builder.filtering import (
     select_by_header,
     wanted_tokens,
 )
+from polaris_planner.nuplan.scenario_builder.perturbation import PerturbedStartScenario, StartPerturbation
 from polaris_planner.nuplan.scenario_builder.scenario import DEFAULT_SCENARIO_DURATION, PolarisScenario, ScenarioHeader
 from polaris_planner.nuplan.scenario_builder.source import (
     GeneratedScenario,
@@ -80,6 +81,7 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
         use_file_vehicle: bool = True,
         skip_invalid_files: bool = False,
         scenario_duration: float = DEFAULT_SCENARIO_DURATION,
+        start_perturbation: Optional[Dict[str, float]] = None,
     ):
         """
         :param path: folder of scenario files (searched recursively); None generates scenarios instead.
@@ -92,6 +94,8 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
         :param skip_invalid_files: log and skip unreadable files instead of raising.
         :param scenario_duration: [s] simulated span from the scenario start, like the devkit's scenario
             mapping (15 s); shorter spans make quick checks, logs shorter than it end where they end.
+        :param start_perturbation: StartPerturbation fields (lateral, heading, speed, seed): start every
+            scenario from a seeded random ego state off the log (recovery tests); None starts on it.
         """
         if scenario_duration <= 0:
             raise ValueError(f"scenario_duration must be positive, got {scenario_duration}")
@@ -108,6 +112,7 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
         self._skip_invalid_files = skip_invalid_files
         self._scenario_duration = float(scenario_duration)
         self._map_sources: Dict[str, ScenarioSource] = {}
+        self._perturbation = None if start_perturbation is None else StartPerturbation(**start_perturbation)
 
     @classmethod
     def get_scenario_type(cls) -> Type[AbstractScenario]:
@@ -190,6 +195,13 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
                 vehicle,
                 single_frame=bool(scenario_filter.expand_scenarios),
                 duration=self._scenario_duration,
+            ) if self._perturbation is None else PerturbedStartScenario(
+                source,
+                header,
+                vehicle,
+                single_frame=bool(scenario_filter.expand_scenarios),
+                duration=self._scenario_duration,
+                perturbation=self._perturbation,
             )
             scenario_dict.setdefault(header.scenario_type, []).append(scenario)
         scenario_dict = apply_filters(scenario_dict, scenario_filter)
