@@ -25,7 +25,7 @@ from polaris_planner.worlds.config import WorldConfig
 from polaris_planner.worlds.geometry import atan2, densify, wrap_angle
 from polaris_planner.worlds.junctions import Crossing
 from polaris_planner.worlds.mapbuild import WorldMap
-from polaris_planner.worlds.paths import Path, blend_paths, offset_path
+from polaris_planner.worlds.paths import PATH_SPACING, Path, blend_paths, offset_path
 from polaris_planner.worlds.simulation import Simulation, _Boxes
 
 HEADING_WEIGHT = 4.0  # m per rad when choosing the lane to return to (a lane pointing elsewhere is not it)
@@ -196,6 +196,16 @@ def world_from_scenario(scenario: Scenario, origin: np.ndarray) -> Tuple[WorldMa
     return world, crossings
 
 
+def return_profile(offset: float, drift: float, length: float, margin: float) -> np.ndarray:
+    """Lateral offsets (every PATH_SPACING m) from `offset` with slope `drift` down to 0 at `length`,
+    then 0 for `margin` m: the cubic Hermite curve. Replanned every step from wherever the vehicle
+    is, its curvature at the start (-6 offset / length^2 - 4 drift / length) brings the vehicle back
+    like a damped spring (damping ratio 0.82, time constant half the return's duration); the
+    lane-change blend of the return keeps that start and ends it without a curvature step."""
+    x = np.minimum(PATH_SPACING * np.arange(int(math.ceil((length + margin) / PATH_SPACING)) + 1) / length, 1.0)
+    return offset * (1 - 3 * x**2 + 2 * x**3) + drift * length * (x - 2 * x**2 + x**3)
+
+
 class WorldExpert:
     """The generator's expert ego, asked from any state of a scenario (privileged: reads the whole log).
 
@@ -283,7 +293,7 @@ class WorldExpert:
         drift = math.tan(float(wrap_angle(heading - math.atan2(tangent[1], tangent[0]))))
         params = self.config.expert.lane_return
         length = float(np.clip(params.duration * speed, params.min_length, params.max_length))
-        beside = offset_path(target, s, float(offset[0]), drift, length + RETURN_MARGIN)
+        beside = offset_path(target, s, return_profile(float(offset[0]), drift, length, RETURN_MARGIN))
         path = blend_paths(beside, target, s, length, self.sim.crossing_polygons, events_from=s)
         ref, direction, v, a = self.sim.rollout(path, s, speed, float(accel), row, self.lights, self.horizon_steps)
         poses = np.concatenate([ref + self.origin, atan2(direction[:, 1], direction[:, 0])[:, None]], axis=1)

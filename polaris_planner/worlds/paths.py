@@ -195,14 +195,14 @@ def blend_paths(
     return path
 
 
-def offset_path(target: Path, s_at: float, offset: float, drift: float, length: float) -> Path:
-    """A path beside `target`: `offset` metres to its left at arc length `s_at` and drifting away by
-    `drift` metres per metre, for `length` metres (where a vehicle off its lane heads now; blending it
-    into `target` is the return to the lane). Lanes and speed limits are the target's alongside."""
-    u = s_at + PATH_SPACING * np.arange(int(math.ceil(length / PATH_SPACING)) + 1)
+def offset_path(target: Path, s_at: float, lateral: np.ndarray) -> Path:
+    """A path beside `target`, `lateral[k]` metres to its left at arc length s_at + k * PATH_SPACING
+    (where a vehicle off its lane heads now; blending it into `target` is the return to the lane).
+    Lanes and speed limits are the target's alongside."""
+    u = s_at + PATH_SPACING * np.arange(len(lateral))
     xy, tangent = target.sample(u)
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1) / np.hypot(tangent[:, 0], tangent[:, 1])[:, None]
-    xy_fine = xy + (offset + drift * (u - s_at))[:, None] * normal
+    xy_fine = xy + np.asarray(lateral)[:, None] * normal
     s_fine = s_at + arc_length(xy_fine)
     xy_s, tangents_s, curvature, limit, s_origin, end = _finish(xy_fine, s_fine, _limits_at(target, u), s_at, s_fine[-1])
     spans = [(max(a, s_at), b, lane) for a, b, lane in target.lane_spans if b > s_at]
