@@ -93,8 +93,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--speed", type=float, default=0.3, help="bound of the relative speed change")
     parser.add_argument("--seed", type=int, default=0, help="seed of the perturbations")
     parser.add_argument("--override", action="append", default=[], help="extra Hydra override (repeatable)")
+    parser.add_argument("--run-only", choices=STARTS, default=None, help="run (or read) only this start, print nothing")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    if args.run_only:
+        runs = [run_or_read(args.run_only, planner, args) for planner in args.planners]
+        return 1 if any(r.failures or r.returncode != 0 for r in runs) else 0
     results: Dict[str, Dict[str, ChallengeResult]] = {}
     for planner in args.planners:
         results[planner] = {start: run_or_read(start, planner, args) for start in STARTS}
