@@ -17,7 +17,7 @@ import hashlib
 
 import numpy as np
 
-from polaris_planner.scene.schema import DT, HISTORY_STEPS, EgoTrack, Scenario, ScenarioMetadata, Tracks, TrafficLights
+from polaris_planner.scene.schema import DT, HISTORY_STEPS, EgoTrack, Scenario, Tracks, TrafficLights
 from polaris_planner.worlds.expert import WorldExpert
 
 
