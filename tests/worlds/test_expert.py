@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from polaris_planner.scene.schema import FUTURE_STEPS
+from polaris_planner.scene.schema import DT, FUTURE_STEPS
+from polaris_planner.worlds import WorldConfig
 from polaris_planner.worlds.expert import WorldExpert
 
 from .conftest import generated
@@ -48,12 +49,12 @@ def test_returns_smoothly_to_the_lane_over_a_distance_that_grows_with_speed():
     for speed in (4.0, 12.0):
         plan = expert.plan(row, start, speed, 0.0)
         assert np.allclose(plan.pose[0, :2], start[:2], atol=1e-6)  # it starts where the ego is,
-        assert abs(plan.pose[0, 2] - start[2]) < 5e-3  # heading where it heads
+        assert abs(plan.pose[0, 2] - start[2]) < 0.03  # heading where it heads (paths are sampled every 0.5 m)
         offset = _lateral_offset(plan.pose[:, :2], path)
         assert offset.max() < 1.5 + 0.1 * 3.0 * speed  # the heading error is turned out within the return
         assert offset[-1] < 0.05  # back on the lane's centre
         turns = np.abs(np.diff(np.unwrap(plan.pose[:, 2])))
-        assert turns.max() < 0.05  # rad per 0.1 s: no jump in heading
+        assert turns.max() < WorldConfig().expert.driver.yaw_rate * DT  # within the driver's yaw-rate bound
         travelled = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(plan.pose[:, :2], axis=0), axis=1))])
         rejoined[speed] = travelled[np.argmax(offset < 0.2)]
     assert rejoined[12.0] > 1.8 * rejoined[4.0]
