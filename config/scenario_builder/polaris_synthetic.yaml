@@ -12,6 +12,7 @@ use_file_vehicle: true     # simulate each log's own ego geometry; false applies
 skip_invalid_files: false  # skip unreadable files (with a warning) instead of failing
 scenario_duration: 15.0    # [s] simulated span from the scenario start (the devkit's default 15 s); shorter logs: what they hold
 min_expert_future: 0.5     # [s] log kept after the last simulated step (the devkit's log replay samples every 0.5 s)
+start_perturbation: null   # e.g. {lateral: 1.5, heading: 0.2, speed: 0.3, seed: 0}: seeded random start off the log
 
 defaults:
   - vehicle_parameters: nuplan_vehicle_parameters

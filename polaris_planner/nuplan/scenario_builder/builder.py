@@ -33,6 +33,7 @@ from polaris_planner.nuplan.scenario_builder.filtering import (
     select_by_header,
     wanted_tokens,
 )
+from polaris_planner.nuplan.scenario_builder.perturbation import PerturbedStartScenario, StartPerturbation
 from polaris_planner.nuplan.scenario_builder.scenario import (
     DEFAULT_MIN_EXPERT_FUTURE,
     DEFAULT_SCENARIO_DURATION,
@@ -87,6 +88,7 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
         skip_invalid_files: bool = False,
         scenario_duration: float = DEFAULT_SCENARIO_DURATION,
         min_expert_future: float = DEFAULT_MIN_EXPERT_FUTURE,
+        start_perturbation: Optional[Dict[str, float]] = None,
     ):
         """
         :param path: folder of scenario files (searched recursively); None generates scenarios instead.
@@ -101,6 +103,8 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
             mapping (15 s); shorter spans make quick checks. A shorter log is simulated for what it holds.
         :param min_expert_future: [s] log kept after the last simulated step of a short log (the
             devkit's log replay samples the expert every 0.5 s).
+        :param start_perturbation: StartPerturbation fields (lateral, heading, speed, seed): start every
+            scenario from a seeded random ego state off the log (recovery tests); None starts on it.
         """
         span = SimulationSpan(float(scenario_duration), float(min_expert_future))
         if path is None and generate_per_type < 1:
@@ -116,6 +120,7 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
         self._skip_invalid_files = skip_invalid_files
         self._span = span
         self._map_sources: Dict[str, ScenarioSource] = {}
+        self._perturbation = None if start_perturbation is None else StartPerturbation(**start_perturbation)
 
     @classmethod
     def get_scenario_type(cls) -> Type[AbstractScenario]:
@@ -206,6 +211,13 @@ class PolarisScenarioBuilder(AbstractScenarioBuilder):
                 vehicle,
                 single_frame=bool(scenario_filter.expand_scenarios),
                 span=self._span,
+            ) if self._perturbation is None else PerturbedStartScenario(
+                source,
+                header,
+                vehicle,
+                single_frame=bool(scenario_filter.expand_scenarios),
+                span=self._span,
+                perturbation=self._perturbation,
             )
             scenario_dict.setdefault(header.scenario_type, []).append(scenario)
         scenario_dict = apply_filters(scenario_dict, scenario_filter)
