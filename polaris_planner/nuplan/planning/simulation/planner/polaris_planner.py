@@ -42,9 +42,10 @@ from nuplan.planning.simulation.trajectory.abstract_trajectory import AbstractTr
 from nuplan.planning.simulation.trajectory.interpolated_trajectory import InterpolatedTrajectory
 
 from polaris_planner.checkpoints import DEFAULT_CHECKPOINT, CheckpointError, PolarisCheckpoint, load_model
-from polaris_planner.contract import collate
+from polaris_planner.contract import PolarisSample, collate
 from polaris_planner.features.augment import drop_ego_history
 from polaris_planner.kernels import cpu_kernels
+from polaris_planner.model.outputs import PolarisOutput
 from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion import (
     ConversionConfig,
     NonFiniteTrajectoryError,
@@ -200,14 +201,14 @@ class PolarisPlanner(AbstractPlanner):
         self._feature_runtimes.append(features_done - started)
         try:
             with torch.inference_mode():
-                plan = self._model(batch).top_mode().cartesian[0].float().cpu().numpy()
+                network = self._read_output(self._model(batch))
         except Exception as error:
             self._inference_runtimes.append(time.perf_counter() - features_done)
             return self._fallback(current_input, current, "the network failed", error)
         inference_done = time.perf_counter()
         self._inference_runtimes.append(inference_done - features_done)
         try:
-            trajectory = InterpolatedTrajectory(plan_to_states(plan, current, self.conversion))
+            trajectory = InterpolatedTrajectory(self._plan_states(network, sample, current))
         except NonFiniteTrajectoryError as error:
             self._conversion_runtimes.append(time.perf_counter() - inference_done)
             return self._fallback(current_input, current, "non-finite network output", error)
@@ -217,6 +218,14 @@ class PolarisPlanner(AbstractPlanner):
         self._conversion_runtimes.append(time.perf_counter() - inference_done)
         self._fallback_steps.append(0.0)
         return trajectory
+
+    def _read_output(self, output: PolarisOutput) -> Any:
+        """What the conversion needs from the network's output: here the top mode's positions (F, 2)."""
+        return output.top_mode().cartesian[0].float().cpu().numpy()
+
+    def _plan_states(self, network: Any, sample: PolarisSample, current: EgoState) -> List[EgoState]:
+        """The trajectory's states from `_read_output`'s result (the sample is what the network saw)."""
+        return plan_to_states(network, current, self.conversion)
 
     def _fallback(self, current_input: PlannerInput, current: EgoState, reason: str,
                   error: Exception) -> AbstractTrajectory:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import List
+from typing import List, Optional
 
 import numpy as np
 from nuplan.common.actor_state.ego_state import EgoState
@@ -61,13 +61,14 @@ class NonFiniteTrajectoryError(ValueError):
 
 
 def smooth_path(xy: np.ndarray, window: int, order: int) -> np.ndarray:
-    """Savitzky-Golay smoothing over time of (F, 2) positions, with the current pose (the origin) as
-    the first sample so the smoothed path still starts there; shorter paths use a shorter window."""
-    window = min(window, len(xy) + 1 - (len(xy) % 2))  # odd and at most the F + 1 samples
+    """Savitzky-Golay smoothing over time of (..., F, 2) positions, with the current pose (the origin)
+    as the first sample so the smoothed path still starts there; shorter paths use a shorter window."""
+    steps = xy.shape[-2]
+    window = min(window, steps + 1 - (steps % 2))  # odd and at most the F + 1 samples
     if window <= order:
         return xy
-    padded = np.concatenate([np.zeros((1, 2)), xy], axis=0)
-    return savgol_filter(padded, window, order, axis=0, mode="interp")[1:]
+    padded = np.concatenate([np.zeros(xy.shape[:-2] + (1, 2)), xy], axis=-2)
+    return savgol_filter(padded, window, order, axis=-2, mode="interp")[..., 1:, :]
 
 
 def forward_only(xy: np.ndarray, min_span: float) -> np.ndarray:
@@ -90,34 +91,89 @@ def forward_only(xy: np.ndarray, min_span: float) -> np.ndarray:
     return out
 
 
-def plan_to_states(xy: np.ndarray, current: EgoState, config: ConversionConfig = ConversionConfig()) -> List[EgoState]:
-    """`current` followed by one state per planned position (F, 2), ego frame, `step_s` apart."""
+@dataclass(frozen=True)
+class LocalPlan:
+    """A converted plan before it becomes `EgoState`s: ego-frame poses (F, 3) `step_s` apart and the arc
+    length travelled (F + 1,), starting at the current pose. `None` from `plan_to_local` is a stop."""
+
+    poses: np.ndarray
+    arc: np.ndarray
+
+
+def plan_to_local(xy: np.ndarray, config: ConversionConfig = ConversionConfig()) -> Optional[LocalPlan]:
+    """Smoothed, forward-only poses of planned positions (F, 2), ego frame; `None` for a standstill plan."""
     xy = np.asarray(xy, dtype=np.float64)
     if xy.ndim != 2 or xy.shape[1] != 2 or xy.shape[0] < 1:
         raise ValueError(f"planned positions must be (F, 2) with F >= 1, got shape {xy.shape}")
-    if not np.isfinite(xy).all():
-        bad = int((~np.isfinite(xy)).any(axis=1).sum())
-        raise NonFiniteTrajectoryError(f"{bad} of {len(xy)} planned positions are not finite")
+    return plans_to_local(xy[None], config)[0]
+
+
+def plans_to_local(modes: np.ndarray, config: ConversionConfig = ConversionConfig()) -> List[Optional[LocalPlan]]:
+    """`plan_to_local` of K plans (K, F, 2) at once (one smoothing call for all)."""
+    modes = np.asarray(modes, dtype=np.float64)
+    if modes.ndim != 3 or modes.shape[2] != 2 or modes.shape[1] < 1:
+        raise ValueError(f"planned positions must be (K, F, 2) with F >= 1, got shape {modes.shape}")
+    if not np.isfinite(modes).all():
+        bad = int((~np.isfinite(modes)).any(axis=2).sum())
+        raise NonFiniteTrajectoryError(f"{bad} of {modes.shape[0] * modes.shape[1]} planned positions are not finite")
     if config.smoothing_window:
-        xy = smooth_path(xy, config.smoothing_window, config.smoothing_order)
+        modes = smooth_path(modes, config.smoothing_window, config.smoothing_order)
+    return [_local_plan(xy, config) for xy in modes]
+
+
+def _local_plan(xy: np.ndarray, config: ConversionConfig) -> Optional[LocalPlan]:
     path = forward_only(xy, config.headings.min_span_m)
     steps = np.diff(np.vstack([np.zeros(2), path]), axis=0)
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(steps[:, 0], steps[:, 1]))])
     if arc[-1] < config.standstill_distance:
-        return stopped_states(current, len(xy), config)
-    local = np.concatenate([path, path_headings(path, 0.0, config.headings)[:, None]], axis=1)
-    return _states(current, local, arc, config)
+        return None
+    poses = np.concatenate([path, path_headings(path, 0.0, config.headings)[:, None]], axis=1)
+    return LocalPlan(poses, arc)
 
 
-def stopping_states(current: EgoState, count: int, config: ConversionConfig = ConversionConfig()) -> List[EgoState]:
-    """The safe fallback: brake at `stop_deceleration` along the current heading until standing."""
+def local_poses(plan: Optional[LocalPlan], count: int) -> np.ndarray:
+    """The (count, 3) ego-frame poses a converted plan drives (a stop: the current pose throughout)."""
+    return np.zeros((count, 3)) if plan is None else plan.poses
+
+
+def plan_to_states(xy: np.ndarray, current: EgoState, config: ConversionConfig = ConversionConfig()) -> List[EgoState]:
+    """`current` followed by one state per planned position (F, 2), ego frame, `step_s` apart."""
+    return local_plan_states(plan_to_local(xy, config), len(xy), current, config)
+
+
+def local_plan_states(plan: Optional[LocalPlan], count: int, current: EgoState,
+                      config: ConversionConfig = ConversionConfig()) -> List[EgoState]:
+    """The `EgoState`s of a converted plan of `count` steps (`plan_to_local`'s result)."""
+    if plan is None:
+        return stopped_states(current, count, config)
+    return _states(current, plan.poses, plan.arc, config)
+
+
+def stopping_states(current: EgoState, count: int, config: ConversionConfig = ConversionConfig(),
+                    along: Optional[LocalPlan] = None) -> List[EgoState]:
+    """The safe fallback: brake at `stop_deceleration` until standing, along the current heading or,
+    given `along`, along that converted plan's path (straight on past its end)."""
     speed = max(float(current.dynamic_car_state.rear_axle_velocity_2d.x), 0.0)
     times = np.arange(count + 1) * config.step_s
     moving = np.minimum(times, speed / config.stop_deceleration)
     arc = speed * moving - 0.5 * config.stop_deceleration * moving**2
     local = np.zeros((count, 3))
     local[:, 0] = arc[1:]
+    if along is not None:
+        local = _poses_at_arc(along, arc[1:])
     return _states(current, local, arc, config)
+
+
+def _poses_at_arc(plan: LocalPlan, arc: np.ndarray) -> np.ndarray:
+    """Ego-frame poses at arc lengths along a converted plan's path, extended straight past its end."""
+    path_arc, keep = np.unique(plan.arc, return_index=True)  # held points repeat an arc length
+    poses = np.vstack([np.zeros(3), plan.poses])[keep]
+    poses[:, 2] = np.unwrap(poses[:, 2])
+    out = np.stack([np.interp(arc, path_arc, poses[:, i]) for i in range(3)], axis=1)
+    beyond = np.maximum(arc - path_arc[-1], 0.0)
+    out[:, 0] += beyond * np.cos(poses[-1, 2])
+    out[:, 1] += beyond * np.sin(poses[-1, 2])
+    return out
 
 
 def stopped_states(current: EgoState, count: int, config: ConversionConfig = ConversionConfig()) -> List[EgoState]:
