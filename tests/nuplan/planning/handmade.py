@@ -62,7 +62,7 @@ class Edge:
 class TinyMap:
     """`get_proximal_map_objects` and `get_map_object` over the road described in the module docstring."""
 
-    def __init__(self, with_lanes: bool = True) -> None:
+    def __init__(self, with_lanes: bool = True, road_half_width: Optional[float] = 4.0) -> None:
         def lane(lane_id, x0, x1, block, **kw):
             return Edge(lane_id, np.array([[x0, 0.0], [x1, 0.0]]), block, **kw)
 
@@ -74,6 +74,10 @@ class TinyMap:
             SemanticMapLayer.CROSSWALK: {"x1": SimpleNamespace(id="x1", polygon=Polygon(
                 [(148, -8), (152, -8), (152, 8), (148, 8)]))},
         }
+        if road_half_width is not None:  # the drivable area the hybrid planner reads: one outline around the road
+            w = road_half_width
+            self.objects[SemanticMapLayer.ROADBLOCK] = {"rb-area": SimpleNamespace(
+                id="rb-area", polygon=Polygon([(-50, -w), (220, -w), (220, w), (-50, w)]))}
         self.blocks = {
             "rb1": Edge("rb1", outgoing=["rbc"]),
             "rbc": Edge("rbc", outgoing=["rb2"]),
@@ -103,7 +107,7 @@ class TinyMap:
 
 
 def _geometry(obj, layer):
-    return obj.polygon if layer == SemanticMapLayer.CROSSWALK else obj.baseline_path.linestring
+    return obj.polygon if layer in (SemanticMapLayer.CROSSWALK, SemanticMapLayer.ROADBLOCK) else obj.baseline_path.linestring
 
 
 def ego_state(x: float, y: float = 0.0, heading: float = 0.0, speed: float = 0.0, time_us: int = START_US) -> EgoState:

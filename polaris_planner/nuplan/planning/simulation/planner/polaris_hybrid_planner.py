@@ -1,0 +1,223 @@
+"""`PolarisHybridPlanner` (`planner=polaris_hybrid_planner`): Polaris' six modes scored before one is driven.
+
+An option beside `PolarisPlanner`, which drives the top mode as the paper does. Same checkpoint,
+features, network call and conversion (it is a `PolarisPlanner`); then per step:
+1. every mode of the last refinement is converted as `PolarisPlanner` converts its top mode;
+2. each is tracked for the scorer's horizon by the experiment's controller (`tracking_rollout`);
+3. each simulated future is scored with the structure of nuPlan's closed-loop score
+   (`polaris_planner.scoring`), other agents moving as the network's agent head predicts them
+   (or at constant velocity, `agent_motion: constant_velocity`);
+4. the best score wins, the network's probability weighted in (`probability_weight`,
+   `scoring.selection.choose_mode`); when no mode is acceptable it brakes along the best one's path.
+A failure inside the scoring is logged and answered with the network's top mode, as `PolarisPlanner`
+would drive it; the report counts the modes driven, their network ranks and the scorer's time.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any, Dict, List, Optional, Tuple
+
+import numpy as np
+import shapely
+from nuplan.common.actor_state.ego_state import EgoState
+from nuplan.common.actor_state.state_representation import Point2D
+from nuplan.common.actor_state.vehicle_parameters import VehicleParameters
+from nuplan.common.maps.abstract_map import AbstractMap
+from nuplan.common.maps.maps_datatypes import SemanticMapLayer
+from nuplan.planning.simulation.planner.abstract_planner import PlannerReport
+from shapely.geometry import Polygon
+
+from polaris_planner.contract import PolarisSample
+from polaris_planner.model.outputs import PolarisOutput
+from polaris_planner.nuplan.planning.simulation.planner.polaris_planner import PolarisPlanner, PolarisPlannerReport
+from polaris_planner.nuplan.planning.simulation.planner.tracking_rollout import (
+    InitialMotion,
+    TrackerModel,
+    simulate_tracking,
+)
+from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion import (
+    LocalPlan,
+    NonFiniteTrajectoryError,
+    local_plan_states,
+    local_poses,
+    plans_to_local,
+    stopping_states,
+)
+from polaris_planner.scoring.scene import DrivableArea, EgoShape, agent_boxes, lane_points
+from polaris_planner.scoring.score import ModeScores, ScoringConfig, score_modes
+from polaris_planner.scoring.selection import Choice, choose_mode, network_rank
+
+logger = logging.getLogger(__name__)
+
+AGENT_MOTIONS = ("predicted", "constant_velocity")
+# Map layers whose polygons make up the drivable area (the devkit's DRIVABLE_AREA joins the same kinds).
+DRIVABLE_LAYERS = (SemanticMapLayer.ROADBLOCK, SemanticMapLayer.ROADBLOCK_CONNECTOR, SemanticMapLayer.INTERSECTION,
+                   SemanticMapLayer.CARPARK_AREA, SemanticMapLayer.LANE, SemanticMapLayer.LANE_CONNECTOR)
+
+
+@dataclass(frozen=True)
+class PolarisHybridPlannerReport(PolarisPlannerReport):
+    """Per scored step: the mode driven (network index), its network rank (0: the top mode), the
+    scorer's time (conversion of all modes, tracking and scoring) and 1.0 where it braked."""
+
+    driven_modes: List[float]
+    driven_mode_ranks: List[float]
+    scoring_runtimes: List[float]
+    braking_steps: List[float]
+
+
+@dataclass(frozen=True)
+class NetworkModes:
+    """The last stage's modes (K, F, 2) and probabilities (K,), and the agents' futures (A, F, 2)."""
+
+    modes: np.ndarray
+    probabilities: np.ndarray
+    agents: np.ndarray
+
+
+class DrivableAreaCache:
+    """The drivable polygons around the ego, fetched again once it moved `refresh` metres."""
+
+    def __init__(self, radius: float, refresh: float) -> None:
+        self.radius, self.refresh = radius, refresh
+        self._centre: Optional[np.ndarray] = None
+        self._geometry: Any = None
+
+    def around(self, map_api: AbstractMap, pose: np.ndarray) -> DrivableArea:
+        if self._centre is None or np.hypot(*(pose[:2] - self._centre)) > self.refresh:
+            self._geometry = _drivable_geometry(map_api, pose[:2], self.radius + self.refresh)
+            self._centre = pose[:2].copy()
+        return DrivableArea(self._geometry, pose)
+
+
+def _drivable_geometry(map_api: AbstractMap, xy: np.ndarray, radius: float) -> Any:
+    polygons: List[Polygon] = []
+    for layer in DRIVABLE_LAYERS:
+        try:
+            found = map_api.get_proximal_map_objects(Point2D(float(xy[0]), float(xy[1])), radius, [layer])
+        except ValueError:  # a map without this layer
+            continue
+        polygons += [obj.polygon for obj in found.get(layer, []) if getattr(obj, "polygon", None) is not None]
+    if not polygons:
+        raise ValueError(f"the map has no drivable polygons within {radius:.0f} m of ({xy[0]:.1f}, {xy[1]:.1f})")
+    return shapely.union_all(polygons)
+
+
+class PolarisHybridPlanner(PolarisPlanner):
+    """See the module docstring. `scoring`: `ScoringConfig` overrides; the rest as `PolarisPlanner`."""
+
+    def __init__(self, scoring: Optional[Dict[str, Any]] = None, probability_weight: float = 0.1,
+                 agent_motion: str = "predicted", **planner_arguments: Any) -> None:
+        self._hybrid_arguments = dict(scoring=dict(scoring or {}), probability_weight=probability_weight,
+                                      agent_motion=agent_motion)
+        super().__init__(**planner_arguments)
+
+    def _configure(self, arguments: Dict[str, Any]) -> None:
+        if "hybrid" not in arguments:  # construction; unpickling brings its own
+            arguments = {**arguments, "hybrid": self._hybrid_arguments}
+        super()._configure(arguments)
+        hybrid = arguments["hybrid"]
+        if hybrid["agent_motion"] not in AGENT_MOTIONS:
+            raise ValueError(f"PolarisHybridPlanner: agent_motion must be one of {AGENT_MOTIONS}, "
+                             f"got {hybrid['agent_motion']!r}")
+        if not float(hybrid["probability_weight"]) >= 0:
+            raise ValueError(f"PolarisHybridPlanner: probability_weight must be >= 0, got {hybrid['probability_weight']}")
+        scoring = dict(hybrid["scoring"])
+        if "ttc_probe_s" in scoring:
+            scoring["ttc_probe_s"] = tuple(scoring["ttc_probe_s"])
+        if "weights" in scoring:
+            scoring["weights"] = tuple(scoring["weights"])
+        self.scoring = ScoringConfig(**scoring)
+        self.probability_weight = float(hybrid["probability_weight"])
+        self.agent_motion = hybrid["agent_motion"]
+        self._drivable = DrivableAreaCache(radius=self.scoring.drivable_radius, refresh=self.nuplan_config.map_refresh_distance)
+        self._tracker: Optional[Tuple[float, TrackerModel]] = None  # (wheel base, model)
+
+    def _reset_stats(self) -> None:
+        super()._reset_stats()
+        self._driven_modes: List[float] = []
+        self._driven_ranks: List[float] = []
+        self._scoring_runtimes: List[float] = []
+        self._braking_steps: List[float] = []
+        self._scoring_failures = 0
+
+    def _read_output(self, output: PolarisOutput) -> NetworkModes:
+        final = output.final
+        return NetworkModes(modes=final.cartesian[0].float().cpu().numpy(),
+                            probabilities=final.probabilities[0].float().cpu().numpy(),
+                            agents=output.agents_cartesian[0].float().cpu().numpy())
+
+    def _plan_states(self, network: NetworkModes, sample: PolarisSample, current: EgoState) -> List[EgoState]:
+        started = time.perf_counter()
+        count = network.modes.shape[1]
+        finite = np.isfinite(network.modes).all(axis=(1, 2))  # a mode with non-finite points is no candidate
+        if not finite.any():
+            raise NonFiniteTrajectoryError(f"all {len(network.modes)} modes have non-finite positions")
+        indices = np.flatnonzero(finite)
+        plans = dict(zip(indices.tolist(), plans_to_local(network.modes[indices], self.conversion)))
+        try:
+            choice = self._choose(indices, plans, network, sample, current)
+        except Exception as error:  # the scorer must never take the planner down: drive the top mode
+            self._scoring_failures += 1
+            logger.warning("PolarisHybridPlanner: scoring failed (%s: %s); driving the network's top mode",
+                           type(error).__name__, error, exc_info=self._scoring_failures == 1)
+            best = int(indices[np.argmax(network.probabilities[indices])])
+            choice = Choice(index=best, acceptable=True)
+        self._driven_modes.append(float(choice.index))
+        self._driven_ranks.append(float(network_rank(network.probabilities, choice.index)))
+        self._braking_steps.append(0.0 if choice.acceptable else 1.0)
+        self._scoring_runtimes.append(time.perf_counter() - started)
+        plan = plans[choice.index]
+        if choice.acceptable:
+            return local_plan_states(plan, count, current, self.conversion)
+        return stopping_states(current, count, self.conversion, along=plan)
+
+    def _choose(self, indices: np.ndarray, plans: Dict[int, Optional[LocalPlan]], network: NetworkModes,
+                sample: PolarisSample, current: EgoState) -> Choice:
+        scores = self.score_candidates([plans[i] for i in indices], network, sample, current)
+        local = choose_mode(scores, network.probabilities[indices], self.probability_weight)
+        return Choice(index=int(indices[local.index]), acceptable=local.acceptable)
+
+    def score_candidates(self, plans: List[Optional[LocalPlan]], network: NetworkModes, sample: PolarisSample,
+                         current: EgoState) -> ModeScores:
+        """Track each converted plan with the experiment's controller and score the simulated futures."""
+        vehicle = current.car_footprint.vehicle_parameters
+        steps = self.scoring.horizon_steps
+        count = network.modes.shape[1]
+        references = np.stack([np.vstack([np.zeros(3), local_poses(plan, count)]) for plan in plans])
+        dynamics = current.dynamic_car_state
+        initial = InitialMotion(speed=dynamics.rear_axle_velocity_2d.x, acceleration=dynamics.rear_axle_acceleration_2d.x,
+                                steering_angle=current.tire_steering_angle, yaw_rate=dynamics.angular_velocity)
+        rollouts = simulate_tracking(references, initial, steps, self._tracker_model(vehicle))
+        agents = agent_boxes(sample, network.agents if self.agent_motion == "predicted" else None, steps + 1,
+                             rollouts.dt)
+        axle = current.rear_axle
+        drivable = self._drivable.around(self._initialization.map_api, np.array([axle.x, axle.y, axle.heading]))
+        shape = EgoShape(vehicle.length, vehicle.width, vehicle.rear_axle_to_center)
+        return score_modes(rollouts, shape, agents, lane_points(sample), drivable, self.scoring)
+
+    def _tracker_model(self, vehicle: VehicleParameters) -> TrackerModel:
+        if self._tracker is None or self._tracker[0] != vehicle.wheel_base:
+            self._tracker = (vehicle.wheel_base, TrackerModel.from_devkit(vehicle))
+        return self._tracker[1]
+
+    def generate_planner_report(self, clear_stats: bool = True) -> PlannerReport:
+        base = super().generate_planner_report(clear_stats=False)
+        report = PolarisHybridPlannerReport(
+            **{name: getattr(base, name) for name in PolarisPlannerReport.__dataclass_fields__},
+            driven_modes=list(self._driven_modes), driven_mode_ranks=list(self._driven_ranks),
+            scoring_runtimes=list(self._scoring_runtimes), braking_steps=list(self._braking_steps),
+        )
+        if clear_stats:
+            self._compute_trajectory_runtimes = []
+            self._reset_stats()
+        return report
+
+    @property
+    def scoring_failures(self) -> int:
+        """Steps since the last report whose scoring failed (the top mode was driven)."""
+        return self._scoring_failures
+
