@@ -1,6 +1,7 @@
-"""Per-step cost of PolarisPlanner in full closed-loop scenarios, and its memory over 1,000 steps.
+"""Per-step cost of PolarisPlanner (or the hybrid) in full closed-loop scenarios, and its memory over 1,000 steps.
 
-    python scripts/bench_planner.py [--checkpoint PATH] [--threads 2] [--steps 1000] [--json]
+    python scripts/bench_planner.py [--planner polaris_planner|polaris_hybrid_planner] [--checkpoint PATH]
+        [--threads 2] [--steps 1000] [--json]
 
 The devkit's own closed-loop pieces drive the ego (the step time controller, non-reactive log agents,
 the two-stage LQR controller of ego_controller/tracker/lqr_tracker.yaml with the kinematic bicycle
@@ -8,8 +9,10 @@ model, 2 s history buffer) through procedural scenarios (15 s, 150 steps each) f
 scenario builder.
 - Timing: one full simulation per `--types` entry. Per step: total planner time (what the devkit's
   runner report calls compute_trajectory), feature building, inference, and conversion to the
-  trajectory; medians and the total's 90th percentile; and the process CPU time per planner step
-  (with one thread, about the wall time the step would take on an idle machine).
+  trajectory (for the hybrid: of all modes, their tracking and scoring, also given alone as `scoring`);
+  medians and the total's 90th percentile; and the process CPU time per planner step (with one
+  thread, about the wall time the step would take on an idle machine). The hybrid also reports how
+  often it drove another mode than the network's top one, and braked.
 - Memory: then `--steps` consecutive steps re-simulating the first scenario (a simulation worker's
   steady state; distinct scenarios load different amounts of log and map, which is not the planner's):
   resident set size after step 100 and after the last step (the ask: within 20 MB).
@@ -41,8 +44,8 @@ from tqdm import tqdm  # noqa: E402
 
 logger = logging.getLogger("bench_planner")
 
-TARGET_MS = 40.0
-FLOOR_MS = 60.0
+# planner -> (target, floor) of the median step, ms
+TARGETS = {"polaris_planner": (40.0, 60.0), "polaris_hybrid_planner": (60.0, 60.0)}
 MEMORY_BUDGET_MB = 20.0
 EARLY_STEP = 100
 DEFAULT_TYPES = ("near_multiple_vehicles", "starting_left_turn", "following_lane_with_lead",
@@ -131,16 +134,22 @@ def run(args: argparse.Namespace) -> Dict:
     """Timing: one full simulation per scenario type. Memory: `--steps` consecutive steps re-simulating
     the first scenario, so that step 100 and the last step see the same scene and any growth is the
     planner's (distinct scenarios differ in how much log and map they load, which is not the planner's)."""
+    from polaris_planner.nuplan.planning.simulation.planner.polaris_hybrid_planner import (
+        PolarisHybridPlanner,
+        PolarisHybridPlannerReport,
+    )
     from polaris_planner.nuplan.planning.simulation.planner.polaris_planner import PolarisPlanner
 
+    planner_class = PolarisHybridPlanner if args.planner == "polaris_hybrid_planner" else PolarisPlanner
     torch.set_num_threads(args.threads)
     process = psutil.Process(os.getpid())
     with tempfile.TemporaryDirectory() as scratch:
         checkpoint, origin = resolve_checkpoint(args.checkpoint, Path(scratch))
         scenarios = build_scenarios(args.types, len(args.types), args.seed)
-        planner = PolarisPlanner(checkpoint_path=str(checkpoint), torch_threads=args.threads,
-                                 retain_freed_memory=not args.default_allocator)
+        planner = planner_class(checkpoint_path=str(checkpoint), torch_threads=args.threads,
+                                retain_freed_memory=not args.default_allocator)
         totals: Dict[str, List[float]] = {"total": [], "features": [], "inference": [], "conversion": [], "cpu": []}
+        choices: Dict[str, List[float]] = {"scoring": [], "ranks": [], "braking": []}
         fallbacks = 0
         started = time.perf_counter()
         with tqdm(total=len(scenarios), desc="timing (scenarios)", disable=args.json) as bar:
@@ -151,6 +160,10 @@ def run(args: argparse.Namespace) -> Dict:
                 totals["features"] += report.feature_building_runtimes
                 totals["inference"] += report.inference_runtimes
                 totals["conversion"] += report.conversion_runtimes
+                if isinstance(report, PolarisHybridPlannerReport):
+                    choices["scoring"] += report.scoring_runtimes
+                    choices["ranks"] += report.driven_mode_ranks
+                    choices["braking"] += report.braking_steps
                 fallbacks += int(sum(report.fallback_steps))
                 bar.update()
         timing_wall = time.perf_counter() - started
@@ -168,7 +181,14 @@ def run(args: argparse.Namespace) -> Dict:
         rss["after_last"] = process.memory_info().rss / 2**20
     median = {name: 1000.0 * statistics.median(values) for name, values in totals.items()}
     p90 = 1000.0 * statistics.quantiles(totals["total"], n=10)[-1]
+    hybrid = {}
+    if choices["scoring"]:
+        median["scoring"] = 1000.0 * statistics.median(choices["scoring"])
+        hybrid = {"other_than_top_mode": sum(r > 0 for r in choices["ranks"]) / len(choices["ranks"]),
+                  "braking": sum(choices["braking"]) / len(choices["braking"])}
+    target, floor = TARGETS[args.planner]
     return {
+        "planner": args.planner,
         "checkpoint": origin,
         "threads": args.threads,
         "retain_freed_memory": not args.default_allocator,
@@ -178,16 +198,20 @@ def run(args: argparse.Namespace) -> Dict:
         "memory_steps": done,
         "fallback_steps": fallbacks,
         "step_ms": {"median": median["total"], "p90": p90, "features": median["features"],
-                    "inference": median["inference"], "conversion": median["conversion"], "cpu": median["cpu"]},
+                    "inference": median["inference"], "conversion": median["conversion"], "cpu": median["cpu"],
+                    **({"scoring": median["scoring"]} if "scoring" in median else {})},
+        "steps_share": hybrid,
         "memory_mb": {**rss, "growth": rss["after_last"] - rss["after_100"]},
-        "target_ms": TARGET_MS,
-        "floor_ms": FLOOR_MS,
+        "target_ms": target,
+        "floor_ms": floor,
         "load_average": os.getloadavg()[0],
     }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--planner", choices=sorted(TARGETS), default="polaris_planner",
+                        help="polaris_planner (the top mode, the paper's method) or polaris_hybrid_planner (modes scored)")
     parser.add_argument("--checkpoint", default=None, help="checkpoint to time (default: shipped, else random)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (the target is for 2)")
     parser.add_argument("--steps", type=int, default=1000, help="consecutive planner steps of the memory phase")
@@ -208,17 +232,23 @@ def main() -> None:
         return
     ms = result["step_ms"]
     memory = result["memory_mb"]
-    print(f"PolarisPlanner, {result['timing_steps']} closed-loop steps over "
+    print(f"{result['planner']}, {result['timing_steps']} closed-loop steps over "
           f"{len(result['timing_scenarios'])} scenarios "
           f"({result['checkpoint']} checkpoint, {result['threads']} threads, "
           f"load average {result['load_average']:.1f})")
     print(f"  per step median {ms['median']:.1f} ms (p90 {ms['p90']:.1f}): features {ms['features']:.1f}, "
           f"inference {ms['inference']:.1f}, conversion {ms['conversion']:.1f}; process CPU time {ms['cpu']:.1f}")
-    if ms["median"] <= TARGET_MS:
+    if "scoring" in ms:
+        share = result["steps_share"]
+        print(f"  of the conversion, all modes' conversion, tracking and scoring {ms['scoring']:.1f} ms; drove another "
+              f"mode than the top one in {100 * share['other_than_top_mode']:.0f} % of steps, braked in "
+              f"{100 * share['braking']:.0f} %")
+    target, floor = result["target_ms"], result["floor_ms"]
+    if ms["median"] <= target:
         verdict = "meets"
     else:
-        verdict = "within the floor of" if ms["median"] <= FLOOR_MS else "misses"
-    print(f"  {verdict} the target {TARGET_MS:.0f} ms (floor {FLOOR_MS:.0f} ms)")
+        verdict = "within the floor of" if ms["median"] <= floor else "misses"
+    print(f"  {verdict} the target {target:.0f} ms (floor {floor:.0f} ms)")
     print(f"  memory: {memory['after_100']:.1f} MB after step {EARLY_STEP}, "
           f"{memory['after_last']:.1f} MB after step {result['memory_steps']} "
           f"(growth {memory['growth']:+.1f} MB, budget {MEMORY_BUDGET_MB:.0f} MB)")

@@ -76,7 +76,11 @@ def score_modes(ego: EgoRollouts, shape: EgoShape, agents: AgentBoxes, lanes: La
                        ego.y + shape.rear_axle_to_center * np.sin(ego.heading)], axis=-1)  # (K, S, 2)
     corners = box_corners(centre, ego.heading, shape.length, shape.width)  # (K, S, 4, 2)
     collision, collision_step = _collisions(ego, centre, corners, agents, config)
-    outside = drivable.outside_distance(corners).max(axis=-1) >= config.drivable_tolerance  # (K, S)
+    distance = drivable.outside_distance(corners).max(axis=-1)  # (K, S)
+    # where the ego already stands outside, only going further out counts (no plan can undo the present)
+    limit = np.where(distance[:, :1] < config.drivable_tolerance, config.drivable_tolerance,
+                     distance[:, :1] + config.drivable_tolerance)
+    outside = distance >= limit
     drivable_ok = ~outside.any(axis=1)
     drivable_step = np.where(drivable_ok, ego.steps, outside.argmax(axis=1))
     nearest, near, route_nearest, route_near = _nearest_lane_points(centre, lanes, config.lane_reach)

@@ -7,7 +7,7 @@ import pytest
 from shapely.geometry import box
 
 from polaris_planner.scoring.scene import AgentBoxes, DrivableArea, EgoRollouts, EgoShape, LanePoints
-from polaris_planner.scoring.score import ScoringConfig, score_modes
+from polaris_planner.scoring.score import score_modes
 from polaris_planner.scoring.selection import choose_mode, network_rank
 
 DT, STEPS = 0.1, 41  # 4 s

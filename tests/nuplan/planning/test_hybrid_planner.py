@@ -91,7 +91,7 @@ def test_the_top_mode_collides_so_the_hybrid_drives_the_safe_one(checkpoint, mon
     _force_network(monkeypatch, hybrid, modes, logits)
     current = drive.ego(LAST)
     driven = _xy(hybrid.compute_trajectory(drive.planner_input(LAST)))
-    np.testing.assert_allclose(driven, _states_xy(plan_to_states(modes[4], current)), atol=1e-9)
+    np.testing.assert_allclose(driven, _states_xy(plan_to_states(modes[4], current)), atol=1e-6)
     assert driven[-1, 0] - current.rear_axle.x == pytest.approx(10.0, abs=0.3)
     report = hybrid.generate_planner_report()
     assert isinstance(report, PolarisHybridPlannerReport)
@@ -103,22 +103,22 @@ def test_the_top_mode_collides_so_the_hybrid_drives_the_safe_one(checkpoint, mon
 
 
 def test_every_mode_leaves_the_road_so_it_brakes_along_the_best_path(checkpoint, monkeypatch):
-    speed = 5.0
-    radii = [15.0, 20.0, 25.0, 30.0, 35.0, 40.0]  # all turn left off the 8 m wide road within 4 s
+    speed = 8.0
+    radii = [15.0, 20.0, 25.0, 30.0, 35.0, 60.0]  # all turn left off the 6 m wide road within 4 s
     modes = [np.stack([r * np.sin(speed * T / r), r * (1 - np.cos(speed * T / r))], axis=1) for r in radii]
-    hybrid = _planner(PolarisHybridPlanner, checkpoint)
+    # braking at 3 m/s^2 takes 10.7 m: along the widest turn the ego stays on the road, along the others not
+    hybrid = _planner(PolarisHybridPlanner, checkpoint, map_api=TinyMap(road_half_width=3.0))
     _force_network(monkeypatch, hybrid, modes, [2.0, 1.0, 0.5, 0.0, -0.5, -1.0])
     drive = Drive(speed=speed, agents=())
     current = drive.ego(LAST)
     trajectory = hybrid.compute_trajectory(drive.planner_input(LAST))
-    # the widest turn leaves the road last: it is the path to brake along
     expected = stopping_states(current, F, ConversionConfig(), along=plan_to_local(modes[5]))
-    np.testing.assert_allclose(_xy(trajectory), _states_xy(expected), atol=1e-9)
+    np.testing.assert_allclose(_xy(trajectory), _states_xy(expected), atol=1e-6)  # modes are smoothed together
     speeds = [s.dynamic_car_state.rear_axle_velocity_2d.x for s in trajectory.get_sampled_trajectory()]
     assert speeds[0] == pytest.approx(speed) and speeds[-1] == 0.0 and np.all(np.diff(speeds) <= 1e-9)
     final = _xy(trajectory)[-1] - [current.rear_axle.x, 0.0]
     travelled = speed**2 / (2 * ConversionConfig().stop_deceleration)
-    assert final[1] == pytest.approx(40.0 * (1 - np.cos(travelled / 40.0)), abs=0.05)  # on the curve, not straight
+    assert final[1] == pytest.approx(60.0 * (1 - np.cos(travelled / 60.0)), abs=0.05)  # on the curve, not straight
     report = hybrid.generate_planner_report()
     assert (report.driven_modes, report.driven_mode_ranks, report.braking_steps) == ([5.0], [5.0], [1.0])
 

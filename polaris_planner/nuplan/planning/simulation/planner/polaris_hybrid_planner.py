@@ -41,6 +41,7 @@ from polaris_planner.nuplan.planning.simulation.planner.tracking_rollout import 
 from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion import (
     LocalPlan,
     NonFiniteTrajectoryError,
+    braking_poses,
     local_plan_states,
     local_poses,
     plans_to_local,
@@ -164,8 +165,7 @@ class PolarisHybridPlanner(PolarisPlanner):
             self._scoring_failures += 1
             logger.warning("PolarisHybridPlanner: scoring failed (%s: %s); driving the network's top mode",
                            type(error).__name__, error, exc_info=self._scoring_failures == 1)
-            best = int(indices[np.argmax(network.probabilities[indices])])
-            choice = Choice(index=best, acceptable=True)
+            choice = Choice(index=int(indices[np.argmax(network.probabilities[indices])]), acceptable=True)
         self._driven_modes.append(float(choice.index))
         self._driven_ranks.append(float(network_rank(network.probabilities, choice.index)))
         self._braking_steps.append(0.0 if choice.acceptable else 1.0)
@@ -177,17 +177,28 @@ class PolarisHybridPlanner(PolarisPlanner):
 
     def _choose(self, indices: np.ndarray, plans: Dict[int, Optional[LocalPlan]], network: NetworkModes,
                 sample: PolarisSample, current: EgoState) -> Choice:
-        scores = self.score_candidates([plans[i] for i in indices], network, sample, current)
-        local = choose_mode(scores, network.probabilities[indices], self.probability_weight)
-        return Choice(index=int(indices[local.index]), acceptable=local.acceptable)
+        """The best acceptable mode; when there is none, the mode whose path is best to brake along
+        (braking along each path is scored the same way): `acceptable` is then False."""
+        count = network.modes.shape[1]
+        probabilities = network.probabilities[indices]
+        references = np.stack([_reference(local_poses(plans[i], count)) for i in indices])
+        choice = choose_mode(self.score_references(references, network, sample, current), probabilities,
+                             self.probability_weight)
+        if choice.acceptable:
+            return Choice(index=int(indices[choice.index]), acceptable=True)
+        speed = current.dynamic_car_state.rear_axle_velocity_2d.x
+        braking = np.stack([_reference(braking_poses(speed, count, self.conversion, along=plans[i])[0])
+                            for i in indices])
+        along = choose_mode(self.score_references(braking, network, sample, current), probabilities,
+                            self.probability_weight)
+        return Choice(index=int(indices[along.index]), acceptable=False)
 
-    def score_candidates(self, plans: List[Optional[LocalPlan]], network: NetworkModes, sample: PolarisSample,
+    def score_references(self, references: np.ndarray, network: NetworkModes, sample: PolarisSample,
                          current: EgoState) -> ModeScores:
-        """Track each converted plan with the experiment's controller and score the simulated futures."""
+        """Track each reference (K, F + 1, 3; ego frame, pose 0 the current one) with the experiment's
+        controller and score the simulated futures."""
         vehicle = current.car_footprint.vehicle_parameters
         steps = self.scoring.horizon_steps
-        count = network.modes.shape[1]
-        references = np.stack([np.vstack([np.zeros(3), local_poses(plan, count)]) for plan in plans])
         dynamics = current.dynamic_car_state
         initial = InitialMotion(speed=dynamics.rear_axle_velocity_2d.x, acceleration=dynamics.rear_axle_acceleration_2d.x,
                                 steering_angle=current.tire_steering_angle, yaw_rate=dynamics.angular_velocity)
@@ -200,7 +211,7 @@ class PolarisHybridPlanner(PolarisPlanner):
         return score_modes(rollouts, shape, agents, lane_points(sample), drivable, self.scoring)
 
     def _tracker_model(self, vehicle: VehicleParameters) -> TrackerModel:
-        if self._tracker is None or self._tracker[0] != vehicle.wheel_base:
+        if self._tracker is None or self._tracker[0] != vehicle.wheel_base:  # built once per vehicle
             self._tracker = (vehicle.wheel_base, TrackerModel.from_devkit(vehicle))
         return self._tracker[1]
 
@@ -221,3 +232,7 @@ class PolarisHybridPlanner(PolarisPlanner):
         """Steps since the last report whose scoring failed (the top mode was driven)."""
         return self._scoring_failures
 
+
+def _reference(poses: np.ndarray) -> np.ndarray:
+    """A trajectory's ego-frame poses (F, 3) with the current pose (the origin) in front."""
+    return np.vstack([np.zeros(3), poses])

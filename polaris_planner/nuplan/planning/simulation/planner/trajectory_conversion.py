@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import List, Optional
+from typing import List, Optional, Tuple
 
 import numpy as np
 from nuplan.common.actor_state.ego_state import EgoState
@@ -153,15 +153,23 @@ def stopping_states(current: EgoState, count: int, config: ConversionConfig = Co
                     along: Optional[LocalPlan] = None) -> List[EgoState]:
     """The safe fallback: brake at `stop_deceleration` until standing, along the current heading or,
     given `along`, along that converted plan's path (straight on past its end)."""
-    speed = max(float(current.dynamic_car_state.rear_axle_velocity_2d.x), 0.0)
+    speed = float(current.dynamic_car_state.rear_axle_velocity_2d.x)
+    local, arc = braking_poses(speed, count, config, along)
+    return _states(current, local, arc, config)
+
+
+def braking_poses(speed: float, count: int, config: ConversionConfig = ConversionConfig(),
+                  along: Optional[LocalPlan] = None) -> Tuple[np.ndarray, np.ndarray]:
+    """Ego-frame poses (count, 3) and arc lengths (count + 1,) of `stopping_states` from `speed`."""
+    speed = max(speed, 0.0)
     times = np.arange(count + 1) * config.step_s
     moving = np.minimum(times, speed / config.stop_deceleration)
     arc = speed * moving - 0.5 * config.stop_deceleration * moving**2
+    if along is not None:
+        return _poses_at_arc(along, arc[1:]), arc
     local = np.zeros((count, 3))
     local[:, 0] = arc[1:]
-    if along is not None:
-        local = _poses_at_arc(along, arc[1:])
-    return _states(current, local, arc, config)
+    return local, arc
 
 
 def _poses_at_arc(plan: LocalPlan, arc: np.ndarray) -> np.ndarray:
