@@ -75,6 +75,7 @@ def score_modes(ego: EgoRollouts, shape: EgoShape, agents: AgentBoxes, lanes: La
     centre = np.stack([ego.x + shape.rear_axle_to_center * np.cos(ego.heading),
                        ego.y + shape.rear_axle_to_center * np.sin(ego.heading)], axis=-1)  # (K, S, 2)
     corners = box_corners(centre, ego.heading, shape.length, shape.width)  # (K, S, 4, 2)
+    agents = _within_reach(agents, centre, ego, shape, config)
     collision, collision_step = _collisions(ego, centre, corners, agents, config)
     distance = drivable.outside_distance(corners).max(axis=-1)  # (K, S)
     # where the ego already stands outside, only going further out counts (no plan can undo the present)
@@ -105,6 +106,22 @@ def score_modes(ego: EgoRollouts, shape: EgoShape, agents: AgentBoxes, lanes: La
         making_progress=making, progress=progress, ttc=ttc, speed_limit=speed, comfort=comfort,
         first_failure=np.minimum(np.where(collision > 0, ego.steps, collision_step), drivable_step),
     )
+
+
+def _within_reach(agents: AgentBoxes, centre: np.ndarray, ego: EgoRollouts, shape: EgoShape,
+                  config: ScoringConfig) -> AgentBoxes:
+    """The agents that come close enough to some rollout, at the same step, to touch it or to enter its
+    time-to-collision probes (the others cannot change any term)."""
+    if agents.count == 0:
+        return agents
+    probe = max(config.ttc_probe_s, default=0.0)
+    speeds = np.linalg.norm(np.gradient(agents.xy, ego.dt, axis=1), axis=-1).max(axis=1)  # (N,)
+    reach = (np.hypot(shape.length, shape.width) + np.hypot(agents.length, agents.width)) / 2 \
+        + probe * (ego.speed.max() + speeds) + shape.rear_axle_to_center
+    gap = np.linalg.norm(centre[:, None] - agents.xy[None], axis=-1).min(axis=(0, 2))  # (N,)
+    keep = gap <= reach
+    return AgentBoxes(agents.xy[keep], agents.heading[keep], agents.length[keep], agents.width[keep],
+                      agents.static_object[keep])
 
 
 def _collisions(ego: EgoRollouts, centre: np.ndarray, corners: np.ndarray, agents: AgentBoxes,

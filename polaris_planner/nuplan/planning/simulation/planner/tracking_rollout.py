@@ -83,40 +83,38 @@ def simulate_tracking(references: np.ndarray, initial: InitialMotion, steps: int
     if steps >= length:
         raise ValueError(f"the references have {length} poses, {steps} tracked steps need at least {steps + 1}")
     velocity, curvature = _reference_profiles(references, model)
-    dt, horizon = model.dt, model.horizon
+    dt, horizon, wheel_base = model.dt, model.horizon, model.wheel_base
+    last = velocity.shape[1] - 1
+    lateral_sums = _LateralSums(curvature, steps, model)
+    reference_speed = velocity[:, np.minimum(np.arange(steps) + horizon, last)]  # (K, steps)
+    reference_sin, reference_cos = np.sin(references[:, :steps, 2]), np.cos(references[:, :steps, 2])
     x, y, heading = np.zeros((3, count, steps + 1))
     speed, acceleration, steering, yaw_rate = (np.zeros((count, steps + 1)) for _ in range(4))
     speed[:, 0], acceleration[:, 0] = initial.speed, initial.acceleration
     steering[:, 0], yaw_rate[:, 0] = initial.steering_angle, initial.yaw_rate
-    last = velocity.shape[1] - 1
-    gain_longitudinal = horizon * dt * model.q_longitudinal / ((horizon * dt) ** 2 * model.q_longitudinal + model.r_longitudinal)
+    lever = horizon * dt
+    gain_longitudinal = lever * model.q_longitudinal / (lever**2 * model.q_longitudinal + model.r_longitudinal)
+    accel_lag = dt / (dt + model.accel_time_constant)
+    steering_lag = dt / (dt + model.steering_time_constant)
     for k in range(steps):
         v, a, delta = speed[:, k], acceleration[:, k], steering[:, k]
-        reference_speed = velocity[:, min(k + horizon, last)]
-        window = np.minimum(np.arange(k, k + horizon), last)
-        reference = references[:, k]
-        dx, dy = x[:, k] - reference[:, 0], y[:, k] - reference[:, 1]
-        lateral = np.stack([
-            -dx * np.sin(reference[:, 2]) + dy * np.cos(reference[:, 2]),
-            _angle_diff(heading[:, k] - reference[:, 2]),
-            delta,
-        ], axis=1)
-        stop = (reference_speed <= model.stopping_velocity) & (v <= model.stopping_velocity)
-        command_accel = np.where(stop, -model.stopping_gain * (v - reference_speed),
-                                 -gain_longitudinal * (v - reference_speed))
-        profile = v[:, None] + command_accel[:, None] * dt * np.arange(horizon)
-        rate = np.where(stop, 0.0, _lateral_command(lateral, profile, curvature[:, window], model))
+        dx, dy = x[:, k] - references[:, k, 0], y[:, k] - references[:, k, 1]
+        lateral_error = -dx * reference_sin[:, k] + dy * reference_cos[:, k]
+        heading_error = _angle_diff(heading[:, k] - references[:, k, 2])
+        speed_error = v - reference_speed[:, k]
+        stop = (reference_speed[:, k] <= model.stopping_velocity) & (v <= model.stopping_velocity)
+        command_accel = np.where(stop, -model.stopping_gain * speed_error, -gain_longitudinal * speed_error)
+        rate = np.where(stop, 0.0, lateral_sums.command(k, lateral_error, heading_error, delta, v, command_accel))
         # kinematic bicycle: first-order lags on acceleration and steering, Euler step on the old state
-        new_accel = dt / (dt + model.accel_time_constant) * (command_accel - a) + a
-        ideal_steering = dt * rate + delta
-        new_steering = dt / (dt + model.steering_time_constant) * (ideal_steering - delta) + delta
+        new_accel = accel_lag * (command_accel - a) + a
+        new_steering = steering_lag * dt * rate + delta
         x[:, k + 1] = x[:, k] + v * np.cos(heading[:, k]) * dt
         y[:, k + 1] = y[:, k] + v * np.sin(heading[:, k]) * dt
-        heading[:, k + 1] = _angle_diff(heading[:, k] + v * np.tan(delta) / model.wheel_base * dt)
+        heading[:, k + 1] = _angle_diff(heading[:, k] + v * np.tan(delta) / wheel_base * dt)
         speed[:, k + 1] = v + new_accel * dt
         steering[:, k + 1] = np.clip(new_steering, -model.max_steering_angle, model.max_steering_angle)
         acceleration[:, k + 1] = new_accel
-        yaw_rate[:, k + 1] = speed[:, k + 1] * np.tan(steering[:, k + 1]) / model.wheel_base
+    yaw_rate[:, 1:] = speed[:, 1:] * np.tan(steering[:, 1:]) / wheel_base
     return EgoRollouts(x=x, y=y, heading=heading, speed=speed, acceleration=acceleration, yaw_rate=yaw_rate, dt=dt)
 
 
@@ -148,30 +146,51 @@ def _reference_profiles(references: np.ndarray, model: TrackerModel) -> tuple[np
     return velocity, curvature
 
 
-def _lateral_command(state: np.ndarray, velocity: np.ndarray, curvature: np.ndarray, model: TrackerModel) -> np.ndarray:
-    """The LQR steering rate (K,) that best zeroes the lateral state (K, 3) after `horizon` steps of the
-    linearised dynamics along the velocity and curvature profiles (K, horizon), one input held throughout.
+class _LateralSums:
+    """The tracker's lateral LQR in closed form. Over its horizon the tracker linearises along the
+    speeds v_i = v + c dt i (c: the acceleration command) and the reference curvatures kappa_i; each
+    step's transition is I + a_i E01 + b_i E12 (a_i = v_i dt into the lateral error, b_i = a_i / wheel
+    base into the heading error) plus -v_i kappa_i dt on the heading error. Products of such matrices
+    are I + (sum a) E01 + (sum b) E12 + (sum over later l, earlier m of a_l b_m) E02, so the one-step
+    LQR's error and input gain are quadratics in (v, c) whose coefficients are sums over the horizon,
+    computed here once (the devkit multiplies the matrices out at every step)."""
 
-    Each step's transition is I + a E01 + b E12 (a = v dt into the lateral error, b = v dt / wheel base
-    into the heading error), so products of them have the closed form I + (sum a) E01 + (sum b) E12 +
-    (sum over later l, earlier m of a_l b_m) E02; the devkit multiplies the matrices out step by step."""
-    dt = model.dt
-    a, b = velocity * dt, velocity * dt / model.wheel_base  # (K, H)
-    drift = velocity * curvature * dt  # heading error lost to the path's curvature per step
-    a_after = a.sum(axis=1, keepdims=True) - np.cumsum(a, axis=1)  # sum of a over the later steps
-    b_before = np.cumsum(b, axis=1) - b
-    b_after = b.sum(axis=1, keepdims=True) - np.cumsum(b, axis=1)
-    ab_after = np.flip(np.cumsum(np.flip(b * a_after, axis=1), axis=1), axis=1) - b * a_after  # sum_{m > i} b_m a_after_m
-    lateral, heading, steering = state[:, 0], state[:, 1], state[:, 2]
-    error = np.stack([
-        lateral + a.sum(axis=1) * heading + (a * b_before).sum(axis=1) * steering - (drift * a_after).sum(axis=1),
-        heading + b.sum(axis=1) * steering - drift.sum(axis=1),
-        steering,
-    ], axis=1)
-    error[:, 1:] = _angle_diff(error[:, 1:])
-    gain = dt * np.stack([ab_after.sum(axis=1), b_after.sum(axis=1), np.full(len(state), velocity.shape[1])], axis=1)
-    weighted = gain * model.q_lateral
-    return -(weighted * error).sum(axis=1) / ((weighted * gain).sum(axis=1) + model.r_lateral)
+    def __init__(self, curvature: np.ndarray, steps: int, model: TrackerModel) -> None:
+        self.model = model
+        h, dt, length = model.horizon, model.dt, model.wheel_base
+        i = np.arange(h, dtype=np.float64)
+        later = h - 1 - i  # steps after step i
+        later_sum = (h - 1) * h / 2 - i * (i + 1) / 2  # sum of the step indices after i
+        earlier_sum = i * (i - 1) / 2  # sum of the step indices before i
+        windows = curvature[:, np.minimum(np.arange(steps)[:, None] + np.arange(h), curvature.shape[1] - 1)]  # (K, steps, H)
+        self.kappa = [(windows * w).sum(axis=-1) for w in (np.ones(h), i)]  # drift: v K0 + c dt K1
+        self.kappa_after = [(windows * w).sum(axis=-1) for w in (later, later_sum + i * later, i * later_sum)]
+        self.sum_i, self.sum_ii = i.sum(), (i * i).sum()
+        self.before = ((i).sum(), (earlier_sum + i * i).sum(), (i * earlier_sum).sum())  # a_l b_m, l later
+        self.gain0 = ((i * later).sum(), (i * (later_sum + i * later)).sum(), (i * i * later_sum).sum())
+        self.dt, self.length, self.h = dt, length, h
+
+    def command(self, k: int, lateral: np.ndarray, heading: np.ndarray, steering: np.ndarray, v: np.ndarray,
+                c: np.ndarray) -> np.ndarray:
+        """The steering rate (K,) at controller step k for the lateral state, speed and acceleration command."""
+        dt, length, model = self.dt, self.length, self.model
+        cd = c * dt
+        sum_a = dt * (self.h * v + cd * self.sum_i)
+        drift = dt * (v * self.kappa[0][:, k] + cd * self.kappa[1][:, k])
+        drift_after = dt**2 * (v * v * self.kappa_after[0][:, k] + v * cd * self.kappa_after[1][:, k]
+                               + cd * cd * self.kappa_after[2][:, k])
+        a_before_b = dt**2 / length * (v * v * self.before[0] + v * cd * self.before[1] + cd * cd * self.before[2])
+        error_lateral = lateral + sum_a * heading + a_before_b * steering - drift_after
+        error_heading = _angle_diff(heading + sum_a / length * steering - drift)
+        error_steering = _angle_diff(steering)
+        gain_lateral = dt**3 / length * (v * v * self.gain0[0] + v * cd * self.gain0[1] + cd * cd * self.gain0[2])
+        gain_heading = dt**2 / length * (v * self.sum_i + cd * self.sum_ii)
+        gain_steering = dt * self.h
+        q = model.q_lateral
+        numerator = q[0] * gain_lateral * error_lateral + q[1] * gain_heading * error_heading \
+            + q[2] * gain_steering * error_steering
+        denominator = q[0] * gain_lateral**2 + q[1] * gain_heading**2 + q[2] * gain_steering**2 + model.r_lateral
+        return -numerator / denominator
 
 
 def _angle_diff(angle: np.ndarray) -> np.ndarray:
