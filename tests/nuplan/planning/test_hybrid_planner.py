@@ -173,3 +173,13 @@ def test_the_config_builds_the_planner(checkpoint):
     planner = instantiate(config.polaris_hybrid_planner)
     assert isinstance(planner, PolarisHybridPlanner) and planner.agent_motion == "predicted"
     assert planner.probability_weight == 0.1 and planner.scoring.horizon_steps == 40
+
+
+def test_a_new_initialization_reads_the_new_maps_drivable_area(checkpoint):
+    hybrid = _planner(PolarisHybridPlanner, checkpoint)
+    drive = Drive()
+    hybrid.compute_trajectory(drive.planner_input(LAST))
+    assert hybrid.scoring_failures == 0
+    hybrid.initialize(initialization(TinyMap(road_half_width=None)))  # same place, a map without polygons
+    hybrid.compute_trajectory(drive.planner_input(LAST))
+    assert hybrid.scoring_failures == 1

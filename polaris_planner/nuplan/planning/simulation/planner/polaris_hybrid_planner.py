@@ -27,7 +27,7 @@ from nuplan.common.actor_state.state_representation import Point2D
 from nuplan.common.actor_state.vehicle_parameters import VehicleParameters
 from nuplan.common.maps.abstract_map import AbstractMap
 from nuplan.common.maps.maps_datatypes import SemanticMapLayer
-from nuplan.planning.simulation.planner.abstract_planner import PlannerReport
+from nuplan.planning.simulation.planner.abstract_planner import PlannerInitialization, PlannerReport
 from shapely.geometry import Polygon
 
 from polaris_planner.contract import PolarisSample
@@ -134,8 +134,15 @@ class PolarisHybridPlanner(PolarisPlanner):
         self.scoring = ScoringConfig(**scoring)
         self.probability_weight = float(hybrid["probability_weight"])
         self.agent_motion = hybrid["agent_motion"]
-        self._drivable = DrivableAreaCache(radius=self.scoring.drivable_radius, refresh=self.nuplan_config.map_refresh_distance)
+        self._drivable = self._new_drivable_cache()
         self._tracker: Optional[Tuple[float, TrackerModel]] = None  # (wheel base, model)
+
+    def initialize(self, initialization: PlannerInitialization) -> None:
+        super().initialize(initialization)
+        self._drivable = self._new_drivable_cache()  # maybe another map
+
+    def _new_drivable_cache(self) -> DrivableAreaCache:
+        return DrivableAreaCache(radius=self.scoring.drivable_radius, refresh=self.nuplan_config.map_refresh_distance)
 
     def _reset_stats(self) -> None:
         super()._reset_stats()
