@@ -12,11 +12,13 @@ fits the whole trajectory at every step, so the fit does not change as time runs
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 from nuplan.common.actor_state.vehicle_parameters import VehicleParameters
 from nuplan.planning.simulation.controller.motion_model.kinematic_bicycle import KinematicBicycleModel
 from nuplan.planning.simulation.controller.tracker.lqr import LQRTracker
@@ -130,9 +132,8 @@ def _reference_profiles(references: np.ndarray, model: TrackerModel) -> tuple[np
     base[:, 0] = dt
     direction = np.stack([np.cos(references[:, :-1, 2]), np.sin(references[:, :-1, 2])], axis=-1)  # (K, M, 2)
     design = (direction[..., None] * base[None, :, None, :]).reshape(count, 2 * m, m)
-    jerk = np.diff(np.eye(m)[1:], axis=0)  # differences of consecutive accelerations (columns 1..)
-    normal = design.transpose(0, 2, 1) @ design + model.jerk_penalty * (jerk.T @ jerk)
-    solution = np.linalg.solve(normal, (design.transpose(0, 2, 1) @ step[..., :2].reshape(count, 2 * m, 1)))[..., 0]
+    solution = _regularised_least_squares(design, step[..., :2].reshape(count, 2 * m),
+                                          model.jerk_penalty * _jerk_gram(m))
     velocity = solution[:, :1] + np.concatenate([np.zeros((count, 1)), np.cumsum(solution[:, 1:] * dt, axis=1)], axis=1)
     # curvature: heading displacement_t = kappa0 v_t dt + sum_{j<t} kappa_rate_j v_t dt^2 (for t >= 1)
     heading_step = _angle_diff(step[..., 2])
@@ -140,10 +141,28 @@ def _reference_profiles(references: np.ndarray, model: TrackerModel) -> tuple[np
     design[:, :, 0] = velocity * dt
     penalty = model.curvature_rate_penalty * np.eye(m)
     penalty[0, 0] = INITIAL_CURVATURE_PENALTY
-    normal = design.transpose(0, 2, 1) @ design + penalty
-    solution = np.linalg.solve(normal, design.transpose(0, 2, 1) @ heading_step[..., None])[..., 0]
+    solution = _regularised_least_squares(design, heading_step, penalty)
     curvature = solution[:, :1] + np.concatenate([np.zeros((count, 1)), np.cumsum(solution[:, 1:] * dt, axis=1)], axis=1)
     return velocity, curvature
+
+
+@functools.lru_cache(maxsize=4)
+def _jerk_gram(m: int) -> np.ndarray:
+    """D'D for D the differences of consecutive accelerations (solution entries 1..m-1), built without
+    a BLAS product (see `_regularised_least_squares`)."""
+    jerk = np.diff(np.eye(m)[1:], axis=0)
+    return np.einsum("ij,ik->jk", jerk, jerk)
+
+
+def _regularised_least_squares(design: np.ndarray, target: np.ndarray, penalty: np.ndarray) -> np.ndarray:
+    """argmin |A x - y|^2 + x' P x for each of K designs (K, R, M) and targets (K, R), P (M, M).
+
+    Solved in torch (float64), so that the planner's thread setting applies: numpy's BLAS would start
+    threads of its own for these products and, contending with the network's, take ~10x as long."""
+    a = torch.from_numpy(np.ascontiguousarray(design))
+    transposed = a.transpose(1, 2)
+    y = torch.from_numpy(np.ascontiguousarray(target))[..., None]
+    return torch.linalg.solve(transposed @ a + torch.from_numpy(penalty), transposed @ y)[..., 0].numpy()
 
 
 class _LateralSums:
