@@ -35,8 +35,9 @@ START_US = 1_000_000_000
 LANE_WIDTH = 3.5
 
 
-def road_map(with_lanes: bool = True) -> PolarisMap:
-    """The road of the module docstring as a `PolarisMap` (without lanes: the crosswalk alone)."""
+def road_map(with_lanes: bool = True, lane_width: float = LANE_WIDTH) -> PolarisMap:
+    """The road of the module docstring as a `PolarisMap` (without lanes: the crosswalk alone, and no
+    drivable polygon a planner could read). The lanes' width is the road's: the roadblocks are theirs."""
     builder = ScenarioBuilder("hand", "hand_made", "hand_log", "hand-made road")
     steps = 30
     builder.set_timestamps(START_US + STEP_US * np.arange(steps), start_index=21)
@@ -44,7 +45,7 @@ def road_map(with_lanes: bool = True) -> PolarisMap:
     if with_lanes:
         def lane(lane_id, x0, x1, block, **links):
             centerline = np.stack([np.linspace(x0, x1, int(x1 - x0) + 1), np.zeros(int(x1 - x0) + 1)], axis=1)
-            builder.add_lane(lane_id, centerline=centerline, width=LANE_WIDTH, roadblock_id=block, **links)
+            builder.add_lane(lane_id, centerline=centerline, width=lane_width, roadblock_id=block, **links)
 
         lane("l1", 0, 100, "rb1", speed_limit=15.0, successors=["c1"])
         lane("c1", 100, 110, "rbc", predecessors=["l1"], successors=["l2"], is_connector=True)

@@ -11,17 +11,24 @@ import pytest
 from polaris_planner.nuplan.planning.simulation.planner.plan_kinematics import (
     ConversionConfig,
     NonFiniteTrajectoryError,
+    braking_poses,
     forward_only,
-    planned_poses,
+    plan_to_local,
+    plans_to_local,
     smooth_path,
     state_profile,
-    stopping_poses,
 )
 
 F = 80
 T = np.arange(1, F + 1) * 0.1
 WHEEL_BASE = 3.089  # the Pacifica's, as the planner passes it
 RAW = ConversionConfig(smoothing_window=0)
+
+
+def planned_poses(xy: np.ndarray, config: ConversionConfig):
+    """(poses, arc) of a converted plan, None for a stop."""
+    plan = plan_to_local(xy, config)
+    return None if plan is None else (plan.poses, plan.arc)
 
 
 def test_straight_plan_keeps_its_heading_speed_and_length():
@@ -86,10 +93,37 @@ def test_bad_plans_are_refused_with_the_reason():
 
 def test_braking_stops_after_v_squared_over_two_a():
     config = ConversionConfig(stop_deceleration=3.0)
-    local, arc = stopping_poses(9.0, F, config)
+    local, arc = braking_poses(9.0, F, config)
     assert local[-1, 0] == pytest.approx(13.5) and (np.diff(arc) >= 0).all()
     profile = state_profile(local, arc, 9.0, WHEEL_BASE, config)
     assert profile.speed[0] == 9.0 and profile.speed[-1] == 0.0
     np.testing.assert_allclose(profile.acceleration[2:25], -3.0, atol=1e-9)  # braking until 3 s, then standing
-    reversing, _ = stopping_poses(-2.0, F, config)  # a negative speed is treated as standing
+    reversing, _ = braking_poses(-2.0, F, config)  # a negative speed is treated as standing
     np.testing.assert_allclose(reversing, 0.0)
+
+
+def test_plans_converted_together_equal_each_converted_alone():
+    rng = np.random.default_rng(2)
+    modes = np.cumsum(rng.normal([0.5, 0.0], 0.05, size=(6, F, 2)), axis=1)
+    modes[3] = rng.normal(scale=0.02, size=(F, 2))  # a standstill among them
+    together = plans_to_local(modes, ConversionConfig())
+    for plan, xy in zip(together, modes):
+        alone = plan_to_local(xy, ConversionConfig())
+        assert (plan is None) == (alone is None)
+        if plan is not None:
+            np.testing.assert_allclose(plan.poses, alone.poses, atol=1e-9)  # one filter call for all: rounding apart
+    assert together[3] is None
+
+
+def test_braking_along_a_plan_follows_its_path_and_goes_straight_past_its_end():
+    radius = 20.0
+    angle = 6.0 * T / radius
+    turn = plan_to_local(np.stack([radius * np.sin(angle), radius * (1 - np.cos(angle))], axis=1), RAW)
+    local, arc = braking_poses(9.0, F, RAW, along=turn)
+    assert arc[-1] == pytest.approx(13.5)
+    travelled = local[-1, 2]  # heading after 13.5 m on the circle
+    assert travelled == pytest.approx(13.5 / radius, abs=0.01)
+    np.testing.assert_allclose(np.hypot(local[:, 0], local[:, 1] - radius), radius, atol=0.01)  # on the circle
+    short = plan_to_local(np.stack([0.05 * T, np.zeros(F)], axis=1), RAW)  # 4 m of path, 13.5 m of braking
+    local, _ = braking_poses(9.0, F, RAW, along=short)
+    assert local[-1, 0] == pytest.approx(13.5) and np.abs(local[:, 1]).max() < 1e-9

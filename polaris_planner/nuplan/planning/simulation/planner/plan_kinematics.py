@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Optional, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 from scipy.signal import savgol_filter
@@ -59,14 +59,24 @@ class StateProfile:
     steering: np.ndarray  # rad, consistent with the path's curvature and the wheel base
 
 
+@dataclass(frozen=True)
+class LocalPlan:
+    """A converted plan before it becomes states: ego-frame poses (F, 3) `step_s` apart and the arc
+    length travelled (F + 1,), starting at the current pose. `None` in its place is a stop."""
+
+    poses: np.ndarray
+    arc: np.ndarray
+
+
 def smooth_path(xy: np.ndarray, window: int, order: int) -> np.ndarray:
-    """Savitzky-Golay smoothing over time of (F, 2) positions, with the current pose (the origin) as
-    the first sample so the smoothed path still starts there; shorter paths use a shorter window."""
-    window = min(window, len(xy) + 1 - (len(xy) % 2))  # odd and at most the F + 1 samples
+    """Savitzky-Golay smoothing over time of (..., F, 2) positions, with the current pose (the origin)
+    as the first sample so the smoothed path still starts there; shorter paths use a shorter window."""
+    steps = xy.shape[-2]
+    window = min(window, steps + 1 - (steps % 2))  # odd and at most the F + 1 samples
     if window <= order:
         return xy
-    padded = np.concatenate([np.zeros((1, 2)), xy], axis=0)
-    return savgol_filter(padded, window, order, axis=0, mode="interp")[1:]
+    padded = np.concatenate([np.zeros(xy.shape[:-2] + (1, 2)), xy], axis=-2)
+    return savgol_filter(padded, window, order, axis=-2, mode="interp")[..., 1:, :]
 
 
 def forward_only(xy: np.ndarray, min_span: float) -> np.ndarray:
@@ -89,35 +99,68 @@ def forward_only(xy: np.ndarray, min_span: float) -> np.ndarray:
     return out
 
 
-def planned_poses(xy: np.ndarray, config: ConversionConfig) -> Optional[Tuple[np.ndarray, np.ndarray]]:
-    """Ego-frame poses (F, 3) and arc lengths (F + 1,) of planned positions (F, 2), or None when the
-    plan travels less than `standstill_distance` (a stop at the current pose)."""
+def plan_to_local(xy: np.ndarray, config: ConversionConfig = ConversionConfig()) -> Optional[LocalPlan]:
+    """Smoothed, forward-only poses of planned positions (F, 2), ego frame; None when the plan travels
+    less than `standstill_distance` (a stop at the current pose)."""
     xy = np.asarray(xy, dtype=np.float64)
     if xy.ndim != 2 or xy.shape[1] != 2 or xy.shape[0] < 1:
         raise ValueError(f"planned positions must be (F, 2) with F >= 1, got shape {xy.shape}")
-    if not np.isfinite(xy).all():
-        bad = int((~np.isfinite(xy)).any(axis=1).sum())
-        raise NonFiniteTrajectoryError(f"{bad} of {len(xy)} planned positions are not finite")
+    return plans_to_local(xy[None], config)[0]
+
+
+def plans_to_local(modes: np.ndarray, config: ConversionConfig = ConversionConfig()) -> List[Optional[LocalPlan]]:
+    """`plan_to_local` of K plans (K, F, 2) at once (one smoothing call for all)."""
+    modes = np.asarray(modes, dtype=np.float64)
+    if modes.ndim != 3 or modes.shape[2] != 2 or modes.shape[1] < 1:
+        raise ValueError(f"planned positions must be (K, F, 2) with F >= 1, got shape {modes.shape}")
+    if not np.isfinite(modes).all():
+        bad = int((~np.isfinite(modes)).any(axis=2).sum())
+        raise NonFiniteTrajectoryError(f"{bad} of {modes.shape[0] * modes.shape[1]} planned positions are not finite")
     if config.smoothing_window:
-        xy = smooth_path(xy, config.smoothing_window, config.smoothing_order)
+        modes = smooth_path(modes, config.smoothing_window, config.smoothing_order)
+    return [_local_plan(xy, config) for xy in modes]
+
+
+def _local_plan(xy: np.ndarray, config: ConversionConfig) -> Optional[LocalPlan]:
     path = forward_only(xy, config.headings.min_span_m)
     steps = np.diff(np.vstack([np.zeros(2), path]), axis=0)
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(steps[:, 0], steps[:, 1]))])
     if arc[-1] < config.standstill_distance:
         return None
-    return np.concatenate([path, path_headings(path, 0.0, config.headings)[:, None]], axis=1), arc
+    return LocalPlan(np.concatenate([path, path_headings(path, 0.0, config.headings)[:, None]], axis=1), arc)
 
 
-def stopping_poses(speed: float, count: int, config: ConversionConfig) -> Tuple[np.ndarray, np.ndarray]:
+def local_poses(plan: Optional[LocalPlan], count: int) -> np.ndarray:
+    """The (count, 3) ego-frame poses a converted plan drives (a stop: the current pose throughout)."""
+    return np.zeros((count, 3)) if plan is None else plan.poses
+
+
+def braking_poses(speed: float, count: int, config: ConversionConfig = ConversionConfig(),
+                  along: Optional[LocalPlan] = None) -> Tuple[np.ndarray, np.ndarray]:
     """Poses (count, 3) and arc lengths (count + 1,) of braking at `stop_deceleration` from `speed`
-    along the current heading until standing."""
+    until standing: along the current heading or, given `along`, along that converted plan's path
+    (straight on past its end)."""
     speed = max(speed, 0.0)
     times = np.arange(count + 1) * config.step_s
     moving = np.minimum(times, speed / config.stop_deceleration)
     arc = speed * moving - 0.5 * config.stop_deceleration * moving**2
+    if along is not None:
+        return _poses_at_arc(along, arc[1:]), arc
     local = np.zeros((count, 3))
     local[:, 0] = arc[1:]
     return local, arc
+
+
+def _poses_at_arc(plan: LocalPlan, arc: np.ndarray) -> np.ndarray:
+    """Ego-frame poses at arc lengths along a converted plan's path, extended straight past its end."""
+    path_arc, keep = np.unique(plan.arc, return_index=True)  # held points repeat an arc length
+    poses = np.vstack([np.zeros(3), plan.poses])[keep]
+    poses[:, 2] = np.unwrap(poses[:, 2])
+    out = np.stack([np.interp(arc, path_arc, poses[:, i]) for i in range(3)], axis=1)
+    beyond = np.maximum(arc - path_arc[-1], 0.0)
+    out[:, 0] += beyond * np.cos(poses[-1, 2])
+    out[:, 1] += beyond * np.sin(poses[-1, 2])
+    return out
 
 
 def state_profile(local: np.ndarray, arc: np.ndarray, current_speed: float, wheel_base: float,

@@ -18,7 +18,7 @@ carry longitudinal speed and acceleration, yaw rate and a steering angle consist
 
 from __future__ import annotations
 
-from typing import List
+from typing import List, Optional
 
 import numpy as np
 from nuplan.common.actor_state.ego_state import EgoState
@@ -27,28 +27,37 @@ from nuplan.common.actor_state.state_representation import StateSE2, StateVector
 from polaris_planner.geometry.polar import pose_to_global
 from polaris_planner.nuplan.planning.simulation.planner.plan_kinematics import (
     ConversionConfig,
+    LocalPlan,
     NonFiniteTrajectoryError,
-    planned_poses,
+    braking_poses,
+    plan_to_local,
     state_profile,
-    stopping_poses,
 )
 
-__all__ = ["ConversionConfig", "NonFiniteTrajectoryError", "plan_to_states", "stopped_states", "stopping_states"]
+__all__ = ["ConversionConfig", "NonFiniteTrajectoryError", "local_plan_states", "plan_to_states", "stopped_states",
+           "stopping_states"]
 
 US_PER_S = 1_000_000
 
 
 def plan_to_states(xy: np.ndarray, current: EgoState, config: ConversionConfig = ConversionConfig()) -> List[EgoState]:
     """`current` followed by one state per planned position (F, 2), ego frame, `step_s` apart."""
-    poses = planned_poses(xy, config)
-    if poses is None:
-        return stopped_states(current, len(xy), config)
-    return _states(current, *poses, config)
+    return local_plan_states(plan_to_local(xy, config), len(xy), current, config)
 
 
-def stopping_states(current: EgoState, count: int, config: ConversionConfig = ConversionConfig()) -> List[EgoState]:
-    """The safe fallback: brake at `stop_deceleration` along the current heading until standing."""
-    local, arc = stopping_poses(float(current.dynamic_car_state.rear_axle_velocity_2d.x), count, config)
+def local_plan_states(plan: Optional[LocalPlan], count: int, current: EgoState,
+                      config: ConversionConfig = ConversionConfig()) -> List[EgoState]:
+    """The `EgoState`s of a converted plan of `count` steps (`plan_to_local`'s result; None: a stop)."""
+    if plan is None:
+        return stopped_states(current, count, config)
+    return _states(current, plan.poses, plan.arc, config)
+
+
+def stopping_states(current: EgoState, count: int, config: ConversionConfig = ConversionConfig(),
+                    along: Optional[LocalPlan] = None) -> List[EgoState]:
+    """The safe fallback: brake at `stop_deceleration` until standing, along the current heading or,
+    given `along`, along that converted plan's path."""
+    local, arc = braking_poses(float(current.dynamic_car_state.rear_axle_velocity_2d.x), count, config, along)
     return _states(current, local, arc, config)
 
 
