@@ -7,8 +7,10 @@ regression in a builder shows instead of being filtered away.
 
 from __future__ import annotations
 
-from typing import Dict, Tuple
+import hashlib
+from typing import Dict, List, Tuple
 
+import numpy as np
 import pytest
 
 from polaris_planner.scene.schema import Scenario
@@ -40,3 +42,39 @@ def unfiltered(scenario_type: str, seed: int, attempt: int = 0) -> Scenario:
 @pytest.fixture
 def scenario_of():
     return generated
+
+
+def _float_arrays(scenario: Scenario) -> List[np.ndarray]:
+    arrays = [scenario.ego.pose, scenario.ego.velocity, scenario.ego.acceleration, scenario.tracks.pose,
+              scenario.tracks.velocity, scenario.tracks.size, scenario.mission_goal]
+    for lane in scenario.map.lanes:
+        arrays += [lane.centerline, lane.left_boundary, lane.right_boundary, np.array([lane.speed_limit or -1.0])]
+    for layer in (scenario.map.roadblocks, scenario.map.drivable_areas, scenario.map.crosswalks, scenario.map.stop_lines):
+        arrays += [item.polygon for item in layer]
+    return [np.asarray(array, dtype=np.float64) for array in arrays]
+
+
+def world_fingerprint(scenario: Scenario) -> Tuple[str, Tuple[float, ...]]:
+    """What generated worlds are compared by across machines: a digest of every exact part (times,
+    masks, types, light states, ids, links, array shapes and NaN positions) and four projections of
+    every float. Floats differ by an ulp between numpy builds (1.5e-11 m at 1e5 m coordinates between
+    numpy 1.26 and 2.4, ~1e-9 in the projections), so `same_world` compares those to 1e-6: a change of
+    the worlds by more than ~1e-5 m anywhere moves them by more."""
+    hasher = hashlib.sha256()
+    for array in (scenario.timestamps_us, scenario.tracks.valid, scenario.tracks.types, scenario.traffic_lights.status):
+        hasher.update(np.ascontiguousarray(array).tobytes())
+    floats = _float_arrays(scenario)
+    for array in floats:
+        hasher.update(repr(array.shape).encode() + np.isnan(array).tobytes())
+    hasher.update(repr([(lane.id, lane.predecessors, lane.successors, lane.left_neighbor, lane.right_neighbor,
+                         lane.roadblock_id, lane.is_connector) for lane in scenario.map.lanes]).encode())
+    hasher.update(repr((scenario.route_roadblock_ids, scenario.tracks.track_ids, scenario.traffic_lights.lane_ids)).encode())
+    values = np.nan_to_num(np.concatenate([array.ravel() for array in floats]))
+    index = np.arange(len(values))
+    projections = [float(np.abs(values).sum())] + [float((values * np.cos(0.37 * k * index + k)).sum()) for k in (1, 2, 3)]
+    return hasher.hexdigest()[:16], tuple(projections)
+
+
+def same_world(scenario: Scenario, reference: Tuple[str, Tuple[float, ...]]) -> bool:
+    digest, projections = world_fingerprint(scenario)
+    return digest == reference[0] and bool(np.allclose(projections, reference[1], rtol=0.0, atol=1e-6))

@@ -15,7 +15,7 @@ from polaris_planner.worlds import WorldConfig, check_scenario, generate_scenari
 from polaris_planner.worlds.config import PerceptionConfig
 from polaris_planner.worlds.generator import GenerationError, attempt_scenario, scenario_token
 
-from .conftest import SEEDS, generated
+from .conftest import SEEDS, generated, same_world, world_fingerprint
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -150,16 +150,29 @@ def test_a_drivable_area_whose_outline_closes_on_a_rounding_error_saves(tmp_path
     assert not np.array_equal(after.polygon[0], after.polygon[-1])
 
 
-# Digests of scenarios generated before the ego's driving was shared with the any-state expert
-# (worlds/expert.py). Refactors of the worlds must keep generated scenarios bit-identical; a change
-# meant to alter the worlds updates these digests and says so.
-GOLDEN_DIGESTS = {
-    ("changing_lane", 0): "36854518bfaede008ed970156426b473d995b574fa9b44e01a326d8fa005aec5",
-    ("waiting_for_pedestrian_to_cross", 0): "c6798a9557f7d5f555e7d95922bcac5fad0de0b2ac5cd214c8bae40771ca53f1",
-    ("traversing_pickup_dropoff", 1): "dfbafa667a7e5f32d9dcb05a642bbbf5496b366779fd77587fa83aa86b85e3c4",
+# Fingerprints of default worlds made by the generator before the ego's driving was shared with the
+# any-state expert (worlds/expert.py) and before the realism properties existed (3659b2c); the
+# benchmarks and tests rely on default seeds staying the same worlds. A refactor keeps them; a change
+# meant to alter the worlds updates them and says so. Compared to float rounding (`same_world`), since
+# numpy builds differ by an ulp.
+REFERENCE_WORLDS = {
+    ('changing_lane', 0): ('f3dc0c4937f6ef07', (4186553097.7786174, 24709.5537834228, 172663.07532582092, -647047.2494957908)),
+    ('waiting_for_pedestrian_to_cross', 0): ('a1ec10ed5f471d7f', (2150869335.6934767, 100510.96506746457, 38231.76810951842, -71505.0663500068)),
+    ('traversing_pickup_dropoff', 1): ('98866bdcd409a5d4', (2341963405.6428857, -381546.54045912105, 81688.11820491534, -193170.7712316558)),
+    ('starting_left_turn', 0): ('d7028e65a66ac465', (6261740360.831135, -345846.1856219339, -702366.7332823987, -94378.28634103213)),
+    ('stationary_in_traffic', 1000): ('79eb7ce4b739796b', (7909571242.766964, -11996.397043843237, 278966.7252280545, -85241.53350306374)),
+    ('changing_lane', 1000): ('cc8b06bd258a1a13', (3549207225.6386876, 29523.047344747494, -108288.2431655707, 45308.33705589474)),
 }
 
 
-@pytest.mark.parametrize("scenario_type,seed", sorted(GOLDEN_DIGESTS))
-def test_generated_scenarios_keep_their_bits(scenario_type, seed):
-    assert _digest(generated(scenario_type, seed)) == GOLDEN_DIGESTS[(scenario_type, seed)]
+@pytest.mark.parametrize("scenario_type,seed", sorted(REFERENCE_WORLDS))
+def test_generated_scenarios_are_the_reference_worlds(scenario_type, seed):
+    assert same_world(generate_scenario(scenario_type, seed), REFERENCE_WORLDS[(scenario_type, seed)])
+
+
+def test_the_fingerprint_sees_a_hundredth_of_a_millimetre():
+    scenario = generated("changing_lane", 0)
+    reference = world_fingerprint(scenario)
+    moved = dataclasses.replace(scenario, ego=dataclasses.replace(scenario.ego, pose=scenario.ego.pose.copy()))
+    moved.ego.pose[40, 1] += 1e-5
+    assert same_world(scenario, reference) and not same_world(moved, reference)
