@@ -22,7 +22,7 @@ import shapely
 from polaris_planner.scene.schema import DT, FUTURE_STEPS, Scenario, TrackType
 from polaris_planner.worlds.agents import Cast, VehicleAgent
 from polaris_planner.worlds.config import WorldConfig
-from polaris_planner.worlds.geometry import atan2, densify, wrap_angle
+from polaris_planner.worlds.geometry import atan2, catmull_rom, wrap_angle
 from polaris_planner.worlds.junctions import Crossing
 from polaris_planner.worlds.mapbuild import WorldMap
 from polaris_planner.worlds.paths import PATH_SPACING, Path, blend_paths, offset_path
@@ -171,7 +171,7 @@ def world_from_scenario(scenario: Scenario, origin: np.ndarray) -> Tuple[WorldMa
 
     def moved(lane):
         return type(lane)(
-            **{**lane.__dict__, "centerline": densify(lane.centerline - origin, DENSIFY), "left_boundary": lane.left_boundary - origin,
+            **{**lane.__dict__, "centerline": catmull_rom(lane.centerline - origin, DENSIFY), "left_boundary": lane.left_boundary - origin,
                "right_boundary": lane.right_boundary - origin}
         )
 

@@ -114,7 +114,7 @@ def curvature(xy: np.ndarray) -> np.ndarray:
     return turning(tangents(xy)) / span
 
 
-def densify(xy: np.ndarray, factor: int) -> np.ndarray:
+def catmull_rom(xy: np.ndarray, factor: int) -> np.ndarray:
     """A smooth polyline through the points of a coarsely stored one (uniform Catmull-Rom spline,
     `factor` samples per segment): curvature estimated on it is not spiked at every stored vertex."""
     if len(xy) < 3 or factor <= 1:
