@@ -7,6 +7,7 @@ The machine may be shared: a 2048 x 2048 fp32 matmul is timed before and after a
 
     python scripts/bench_model.py               # human-readable table
     python scripts/bench_model.py --json        # one JSON object
+    python scripts/bench_model.py --markdown    # the docs' table
     python scripts/bench_model.py --reference   # also each case with the compiled CPU kernels off
     python scripts/bench_model.py --reference --rounds 5 --cases nuplan_b1   # alternating, pooled
 
@@ -252,9 +253,22 @@ def print_human(result: Dict[str, object]) -> None:
               f"{r['peak_memory_mb']:8.1f}  {parts}")
 
 
+def markdown(result: Dict[str, object]) -> str:
+    """The docs' table: one row per case (ms at the run's threads), the load indicator in the last column."""
+    from polaris_planner.evaluation.markdown import markdown_table
+
+    load = f"{result['matmul_gflops_before']:.0f} -> {result['matmul_gflops_after']:.0f}"
+    rows = [[name, "yes" if r["fused_cpu_kernels"] else "no", f"{r['median']:.1f}", f"{r['min']:.1f}",
+             f"{r['median_per_sample']:.1f}", f"{r['peak_memory_mb']:.0f}", result["threads"], load]
+            for name, r in result["forward_ms"].items()]
+    return markdown_table(["case", "kernels", "median", "min", "per sample", "peak MB", "threads", "matmul GFLOP/s"],
+                          rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    parser.add_argument("--markdown", action="store_true", help="print the docs' markdown table")
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
@@ -277,6 +291,8 @@ def main() -> None:
     result = run(args.repeats, args.warmup, args.threads, cases, not args.default_allocator, args.reference, args.rounds)
     if args.json:
         print(json.dumps(result))
+    elif args.markdown:
+        print(markdown(result))
     else:
         print_human(result)
 

@@ -1,7 +1,7 @@
 """Per-step cost of PolarisPlanner (or the hybrid) in full closed-loop scenarios, and its memory over 1,000 steps.
 
     python scripts/bench_planner.py [--planner polaris_planner|polaris_hybrid_planner] [--checkpoint PATH]
-        [--threads 2] [--steps 1000] [--json]
+        [--threads 2] [--steps 1000] [--json | --markdown]
 
 The devkit's own closed-loop pieces drive the ego (the step time controller, non-reactive log agents,
 the two-stage LQR controller of ego_controller/tracker/lqr_tracker.yaml with the kinematic bicycle
@@ -208,6 +208,18 @@ def run(args: argparse.Namespace) -> Dict:
     }
 
 
+def markdown(result: Dict) -> str:
+    """The docs' table of one run: per-step medians (ms), the total's p90, memory growth, fallbacks."""
+    from polaris_planner.evaluation.markdown import markdown_table
+
+    ms = result["step_ms"]
+    row = [result["planner"], result["threads"], f"{result['load_average']:.1f}", f"**{ms['median']:.1f}**",
+           f"{ms['p90']:.1f}", f"{ms['features']:.1f}", f"{ms['inference']:.1f}", f"{ms['conversion']:.1f}",
+           f"{result['memory_mb']['growth']:+.1f} MB over {result['memory_steps']} steps", result["fallback_steps"]]
+    return markdown_table(["planner", "threads", "load average", "median", "p90", "features", "inference",
+                           "conversion", "memory", "fallback steps"], [row])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--planner", choices=sorted(TARGETS), default="polaris_planner",
@@ -222,6 +234,7 @@ def main() -> None:
     parser.add_argument("--default-allocator", action="store_true",
                         help="leave glibc's malloc settings as they are (planner option retain_freed_memory=false)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--markdown", action="store_true", help="print the docs' markdown table")
     args = parser.parse_args()
     if args.steps <= EARLY_STEP:
         parser.error(f"--steps must exceed {EARLY_STEP} (memory is compared with step {EARLY_STEP})")
@@ -229,6 +242,9 @@ def main() -> None:
     result = run(args)
     if args.json:
         print(json.dumps(result))
+        return
+    if args.markdown:
+        print(markdown(result))
         return
     ms = result["step_ms"]
     memory = result["memory_mb"]

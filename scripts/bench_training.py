@@ -255,6 +255,17 @@ def print_breakdown(parts: Dict[str, object], data: Dict[str, object]) -> None:
           f"read {data['read_s']} s, collate {data['collate_s']} s")
 
 
+def markdown(result: Dict[str, object]) -> str:
+    """The docs' table of one run: the scene size, the step's median wall and CPU time, samples/s, load."""
+    from polaris_planner.evaluation.markdown import markdown_table
+
+    row = [f"ego + {result['agents'] - 1} agents, {result['map_elements']} map segments", result["batch_size"],
+           result["threads"], f"{result['step_s']['median']} s", result["cpu_s_per_step"], result["samples_per_s"],
+           f"{result['matmul_gflops_before']:.0f} -> {result['matmul_gflops_after']:.0f}"]
+    return markdown_table(["scene", "batch", "threads", "step (median)", "CPU-s per step", "samples/s",
+                           "matmul GFLOP/s"], [row])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--batch-size", type=int, default=16)
@@ -268,6 +279,7 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, default=None,
                         help="feature cache to time data loading on (default: one built from two procedural scenarios)")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--markdown", action="store_true", help="print the docs' markdown table")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -281,6 +293,9 @@ def main() -> None:
                    "matmul_gflops_after": round(matmul_gflops(), 1)})
     if args.json:
         print(json.dumps(result))
+        return
+    if args.markdown:
+        print(markdown(result))
         return
     step = result["step_s"]
     print(f"Polaris ({'Cartesian' if args.cartesian else 'polar'}), {result['parameters']:,} parameters, "

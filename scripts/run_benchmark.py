@@ -9,7 +9,10 @@ Printed: planner x challenge final scores over the same scenarios for every plan
 simulation scoring 0 (`run_scores.score_run`), with the devkit aggregator's own final score beside
 where it differs and each planner's count of failed simulations; per-metric means over succeeded
 simulations; every failed simulation with the error message from the devkit's runner report; wall
-times. `--json` prints one JSON object instead (both scores per planner and challenge).
+times. `--json` prints one JSON object instead (both scores per planner and challenge); `--markdown`
+prints the final scores as the docs' table. `--read-results` runs nothing and reads the results an
+earlier run left in `--out` (the same `--challenges` and `--worker`), e.g. to print its table:
+    python scripts/run_benchmark.py --out runs/benchmark --read-results --markdown
 Extra planners that are not config names can be given as Hydra overrides, e.g.
     --override '+planner.braking_planner._target_=polaris_planner.nuplan.braking_planner.BrakingPlanner'
 """
@@ -151,6 +154,34 @@ def score_cells(score: Optional[PlannerRunScore]) -> str:
     return f"{score.score:>8.4f}{devkit:>9}{f'{score.failed}/{score.scenarios}':>8}"
 
 
+def markdown_scores(results: List[ChallengeResult]) -> str:
+    """The docs' table: one row per planner, its final score in each challenge (a failed simulation
+    scores 0), then its failed simulations over all challenges."""
+    from polaris_planner.evaluation.markdown import markdown_table
+
+    planners = sorted({p for r in results for p in r.scores})
+    rows = []
+    for planner in planners:
+        scores = [r.scores.get(planner) for r in results]
+        cells = ["-" if score is None else f"{score.score:.4f}" for score in scores]
+        failed = sum(score.failed for score in scores if score is not None)
+        simulations = sum(score.scenarios for score in scores if score is not None)
+        rows.append([planner, *cells, f"{failed}/{simulations}"])
+    return markdown_table(["planner", *(SHORT_NAMES[r.challenge] for r in results), "failed"], rows)
+
+
+def read_earlier_run(out: Path, challenges: Sequence[str], worker: str) -> List[ChallengeResult]:
+    """The results an earlier run left in `out` (challenges without an output folder are left out)."""
+    results = []
+    for challenge in challenges:
+        output_dir = out / "exp" / "benchmark" / challenge / worker
+        if output_dir.is_dir():
+            result = ChallengeResult(challenge, 0.0, 0, str(output_dir))
+            read_results(result, output_dir, challenge)
+            results.append(result)
+    return results
+
+
 def print_table(results: List[ChallengeResult], scenarios: int, worker: str, total_s: float) -> None:
     planners = sorted({p for r in results for p in r.scores} | {f["planner"] for r in results for f in r.failures})
     print(f"\n{scenarios} procedural scenarios, worker={worker}")
@@ -192,6 +223,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("runs/benchmark"))
     parser.add_argument("--override", action="append", default=[], help="extra Hydra override (repeatable)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    parser.add_argument("--markdown", action="store_true", help="print the final scores as the docs' markdown table")
+    parser.add_argument("--read-results", action="store_true",
+                        help="run nothing: read the results an earlier run left in --out")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
@@ -201,6 +235,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(DEVKIT_MISSING_MESSAGE, file=sys.stderr)
         return 2
     out = args.out.resolve()
+    if args.read_results:
+        results = read_earlier_run(out, args.challenges, args.worker)
+        if not results:
+            print(f"no results of worker={args.worker} under {out / 'exp' / 'benchmark'}", file=sys.stderr)
+            return 2
+        if args.json:
+            print(json.dumps({"worker": args.worker, "challenges": [asdict(r) for r in results]}, indent=2))
+        elif args.markdown:
+            print(markdown_scores(results))
+        else:
+            print_table(results, max((s.scenarios for r in results for s in r.scores.values()), default=0), args.worker, 0.0)
+        return 0
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     if args.scenario_dir is not None:
@@ -227,6 +273,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             "challenges": [asdict(r) for r in results],
         }
         print(json.dumps(summary, indent=2))
+    elif args.markdown:
+        print(markdown_scores(results))
     else:
         print(f"scenario types ({len(set(types))}): {', '.join(sorted(set(types)))}; generation {generation_s:.0f} s")
         print_table(results, len(types), args.worker, total_s)

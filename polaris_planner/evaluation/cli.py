@@ -50,13 +50,14 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     parser.add_argument("--json", action="store_true", help="print one JSON object keyed by method instead of the table")
+    parser.add_argument("--markdown", action="store_true", help="print the docs' markdown table instead")
     parser.set_defaults(func=functools.partial(_reporting_bad_input, "evaluate", run_evaluate))
     return parser
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
     from polaris_planner.checkpoints import load_model
-    from polaris_planner.evaluation.evaluate import EvaluationConfig, evaluate_files, format_table
+    from polaris_planner.evaluation.evaluate import EvaluationConfig, evaluate_files, format_markdown, format_table
     from polaris_planner.evaluation.frames import FrameConfig, scenario_files
     from polaris_planner.features.config import FeatureConfig
 
@@ -70,6 +71,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     report = evaluate_files(files, features, model, config)
     if args.json:
         print(json.dumps(report.as_json()))
+    elif args.markdown:
+        print(format_markdown(report.metrics))
     else:
         print(f"{report.num_frames} frames of {report.num_scenarios} scenarios from {args.data}")
         print(format_table(report.metrics))

@@ -25,6 +25,7 @@ from tqdm import tqdm
 from polaris_planner.evaluation.baselines import LaneGraph, constant_velocity, lane_following_from_snapshot
 from polaris_planner.evaluation.frames import Frame, FrameConfig, iter_file_frames
 from polaris_planner.evaluation.inference import SceneModes, predict_modes
+from polaris_planner.evaluation.markdown import markdown_table
 from polaris_planner.evaluation.metrics import (
     ForecastMetricConfig,
     OpenLoopConfig,
@@ -206,6 +207,12 @@ def evaluate_files(
     if not scenarios:
         raise ValueError("no scenario had a frame with a full future; nothing was evaluated")
     return accumulator.report(scenarios)
+
+
+def format_markdown(metrics: Dict[str, Dict[str, float]]) -> str:
+    """The docs' table: one row per method, one column per metric, two decimals."""
+    rows = [[method, *(f"{values[k]:.2f}" for k in METRIC_KEYS)] for method, values in metrics.items()]
+    return markdown_table(["method", *METRIC_KEYS], rows)
 
 
 def format_table(metrics: Dict[str, Dict[str, float]]) -> str:
