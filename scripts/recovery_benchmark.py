@@ -1,14 +1,14 @@
 """Closed-loop scores from the logged start and from perturbed starts, side by side, per planner.
 
     OMP_NUM_THREADS=1 python scripts/recovery_benchmark.py --scenario-dir DIR --out OUT \
-        --planners world_expert_planner idm_planner log_future_planner [--json]
+        --planners world_expert_planner idm_planner log_future_planner [--json | --markdown]
 
 Each (start, planner) pair is one devkit run of `run_benchmark.py`'s (non-reactive by default) into
 OUT/<start>/<planner>; finished runs are read back, not repeated, so runs go one at a time and a
 stopped benchmark resumes. The perturbed start is the scenario builder's `start_perturbation`
 (seeded; lateral offset, heading change and speed factor drawn uniformly within the bounds given).
 Printed: per planner the score from the log's start, from the perturbed start, their difference,
-the per-metric means of both, and every failed simulation.
+the per-metric means of both, and every failed simulation; `--markdown`: the docs' table.
 """
 
 from __future__ import annotations
@@ -24,6 +24,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run_benchmark import CHALLENGES, SHORT_NAMES, ChallengeResult, read_results, run_challenge  # noqa: E402
 
 STARTS = ("logged", "perturbed")
+# The per-metric means of the docs' table (the column heading, the devkit's metric name).
+MARKDOWN_METRICS = (("drivable area", "drivable_area_compliance"), ("no at-fault collision", "no_ego_at_fault_collisions"),
+                    ("TTC", "time_to_collision_within_bound"), ("progress along route", "ego_progress_along_expert_route"))
 
 
 def perturbation_override(lateral: float, heading: float, speed: float, seed: int) -> str:
@@ -55,11 +58,31 @@ def of_planner(values: Dict[str, object], planner: str, default: object) -> obje
     return next(iter(values.values())) if len(values) == 1 else default
 
 
+def final_scores(result: ChallengeResult) -> Dict[str, float]:
+    """Planner -> final score of one run (a failed simulation scores 0)."""
+    return {planner: score.score for planner, score in result.scores.items()}
+
+
+def markdown(results: Dict[str, Dict[str, ChallengeResult]], challenge: str) -> str:
+    """The docs' table: per planner both scores, then a few metric means as `logged / perturbed`."""
+    from polaris_planner.evaluation.markdown import markdown_table
+
+    name = SHORT_NAMES[challenge]
+    rows = []
+    for planner, by_start in results.items():
+        scores = [of_planner(final_scores(by_start[s]), planner, float("nan")) for s in STARTS]
+        means = [of_planner(by_start[s].metric_means, planner, {}) for s in STARTS]
+        metrics = [" / ".join(f"{m.get(key, float('nan')):.2f}" for m in means) for _, key in MARKDOWN_METRICS]
+        rows.append([planner, *(f"{score:.4f}" for score in scores), *metrics])
+    header = ["planner", f"{name}, log's start", f"{name}, perturbed start", *(title for title, _ in MARKDOWN_METRICS)]
+    return markdown_table(header, rows)
+
+
 def print_tables(results: Dict[str, Dict[str, ChallengeResult]], challenge: str) -> None:
     name = SHORT_NAMES[challenge]
     print(f"\n{'planner':<22}{name + ' logged start':>20}{name + ' perturbed':>20}{'difference':>12}")
     for planner, by_start in results.items():
-        scores = [of_planner(by_start[s].final_scores, planner, float("nan")) for s in STARTS]
+        scores = [of_planner(final_scores(by_start[s]), planner, float("nan")) for s in STARTS]
         print(f"{planner:<22}{scores[0]:>20.4f}{scores[1]:>20.4f}{scores[1] - scores[0]:>12.4f}")
     print("\nper-metric means (logged start / perturbed start)")
     metrics = sorted({m for by_start in results.values() for r in by_start.values() for means in r.metric_means.values() for m in means})
@@ -95,6 +118,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--override", action="append", default=[], help="extra Hydra override (repeatable)")
     parser.add_argument("--run-only", choices=STARTS, default=None, help="run (or read) only this start, print nothing")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--markdown", action="store_true", help="print the docs' markdown table")
     args = parser.parse_args(argv)
     if args.run_only:
         runs = [run_or_read(args.run_only, planner, args) for planner in args.planners]
@@ -104,12 +128,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         results[planner] = {start: run_or_read(start, planner, args) for start in STARTS}
     if args.json:
         summary = {
-            planner: {start: {"final_scores": r.final_scores, "metric_means": r.metric_means, "simulations": r.simulations,
+            planner: {start: {"final_scores": final_scores(r), "metric_means": r.metric_means, "simulations": r.simulations,
                               "failures": r.failures} for start, r in by_start.items()}
             for planner, by_start in results.items()
         }
         print(json.dumps({"perturbation": vars(args) | {"scenario_dir": str(args.scenario_dir), "out": str(args.out)}, "results": summary},
                          indent=2, default=str))
+    elif args.markdown:
+        print(markdown(results, args.challenge))
     else:
         print(f"perturbed start: lateral <= {args.lateral} m, heading <= {args.heading} rad, speed x [1 -/+ {args.speed}], seed {args.seed}")
         print_tables(results, args.challenge)

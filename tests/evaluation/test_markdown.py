@@ -90,3 +90,21 @@ def test_run_benchmark_markdown_scores_each_challenge_and_counts_failures():
     assert _cells(lines[0]) == ["planner", "NR-CLS", "R-CLS", "failed"]
     assert _cells(lines[2]) == ["IDMPlanner", "0.8952", "0.8990", "0/56"]
     assert _cells(lines[3]) == ["PolarisPlanner", "0.4015", "-", "1/28"]
+
+
+def test_recovery_benchmark_markdown_puts_both_starts_side_by_side():
+    pytest.importorskip("pandas", reason="the benchmark's scores are read with pandas (a devkit dependency)")
+    from polaris_planner.nuplan.planning.metrics.run_scores import PlannerRunScore
+
+    script = _script("recovery_benchmark")
+    by_start = {}
+    for start, score, drivable in (("logged", 0.90321, 0.964), ("perturbed", 0.72119, 0.857)):
+        result = script.ChallengeResult("closed_loop_nonreactive_agents", 0.0, 0, "")
+        result.scores = {"WorldExpertPlanner": PlannerRunScore(score, score, score, 28, 0)}
+        result.metric_means = {"WorldExpertPlanner": {"drivable_area_compliance": drivable,
+                                                      "no_ego_at_fault_collisions": 1.0}}
+        by_start[start] = result
+    lines = script.markdown({"world_expert_planner": by_start}, "closed_loop_nonreactive_agents").splitlines()
+    assert _cells(lines[0])[:3] == ["planner", "NR-CLS, log's start", "NR-CLS, perturbed start"]
+    assert _cells(lines[2]) == ["world_expert_planner", "0.9032", "0.7212", "0.96 / 0.86", "1.00 / 1.00",
+                                "nan / nan", "nan / nan"]
