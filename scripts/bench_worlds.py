@@ -2,9 +2,9 @@
 
 Times `generate_scenario` (all attempts, simulation, export, sanity and behaviour checks) and writing
 the file, in one process, as wall-clock and CPU time (CPU time is steadier on a shared machine).
-Prints a table and, with --json, one JSON object.
+Prints a table and, with --json, one JSON object; with --markdown, the docs' table instead.
 
-    python scripts/bench_worlds.py --per-type 3 [--json]
+    python scripts/bench_worlds.py --per-type 3 [--json | --markdown]
 """
 
 from __future__ import annotations
@@ -15,11 +15,22 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from typing import Dict
 
 import numpy as np
 
 from polaris_planner.scene.storage import save_scenario
 from polaris_planner.worlds import generate_scenario, supported_types
+
+
+def markdown(summary: Dict[str, object]) -> str:
+    """The docs' table: median CPU and wall seconds per type, then the mean and its rate per core."""
+    from polaris_planner.evaluation.markdown import markdown_table
+
+    rows = [[name, f"{row['cpu_s']:.2f}", f"{row['wall_s']:.2f}"] for name, row in summary["per_type"].items()]
+    rows.append(["**mean**", f"**{summary['mean_cpu_s']:.2f} ({summary['scenarios_per_second_per_core_cpu']:.1f} "
+                 "scenarios/s per core)**", f"{summary['mean_wall_s']:.2f}"])
+    return markdown_table(["type", "CPU s", "wall s"], rows)
 
 
 def main() -> None:
@@ -28,6 +39,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=100, help="first seed")
     parser.add_argument("--types", nargs="+", default=None, help="types to time (default: all)")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--markdown", action="store_true", help="print the docs' markdown table only")
     args = parser.parse_args()
     types = args.types or supported_types()
     generate_scenario(types[0], args.seed)  # imports and first-call costs stay out of the numbers
@@ -59,6 +71,10 @@ def main() -> None:
         "load_average_1min": os.getloadavg()[0],
         "per_type": rows,
     }
+    if args.markdown:
+        print(markdown(summary))
+        print(f"load average {summary['load_average_1min']:.1f}")
+        return
     print(f"{'type':56s} {'wall s':>7s} {'cpu s':>7s} {'save s':>7s}")
     for name, row in rows.items():
         print(f"{name:56s} {row['wall_s']:7.3f} {row['cpu_s']:7.3f} {row['save_s']:7.3f}")

@@ -7,7 +7,7 @@ Sources: the Argoverse 2 scenario folders under `--av2` (converted with scripts/
 the writer API), any folders of scenario files (`--data`), and `--num` procedural scenarios per
 world preset (`--presets`, docs/worlds.md).
 
-    python scripts/feature_stats.py [--av2 DIR] [--data DIR ...] [--num 28] [--presets default real-logs] [--json]
+    python scripts/feature_stats.py [--av2 DIR] [--data DIR ...] [--num 28] [--presets default real-logs] [--json | --markdown]
 """
 
 from __future__ import annotations
@@ -107,6 +107,15 @@ def _cell(value: object) -> str:
     return str(value)
 
 
+def markdown(columns: Dict[str, Dict[str, object]]) -> str:
+    """The docs' table: one row per statistic, one column per source (the cells of `print_table`)."""
+    from polaris_planner.evaluation.markdown import markdown_table
+
+    flat = {name: _flatten(stats) for name, stats in columns.items()}
+    keys = list(next(iter(flat.values())))
+    return markdown_table(["statistic", *flat], [[f"`{key}`", *(_cell(flat[name][key]) for name in flat)] for key in keys])
+
+
 def print_table(columns: Dict[str, Dict[str, object]]) -> None:
     flat = {name: _flatten(stats) for name, stats in columns.items()}
     keys = list(next(iter(flat.values())))
@@ -128,6 +137,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT), help="checkpoint whose feature config is used")
     parser.add_argument("--frame-interval", type=float, default=1.0, help="seconds between frames")
     parser.add_argument("--json", action="store_true", help="print one JSON object keyed by source")
+    parser.add_argument("--markdown", action="store_true", help="print the docs' markdown table")
     args = parser.parse_args(argv)
     if args.num < 1 or args.frame_interval < DT:
         parser.error(f"--num must be >= 1 and --frame-interval >= {DT}")
@@ -136,6 +146,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.exit(2, "feature_stats: no source (no AV2 folder, no --data, no --presets)\n")
     if args.json:
         print(json.dumps(columns))
+    elif args.markdown:
+        print(markdown(columns))
     else:
         print_table(columns)
     return 0

@@ -1,5 +1,5 @@
 """Probe what checkpoints do when one input changes: traffic lights, and the ego's pose moved off the
-expert's path (`polaris_planner.evaluation.probes`; why these two: docs/planner.md).
+expert's path (`polaris_planner.evaluation.probes`; why these two: docs/experiments.md).
 
 For each checkpoint, on the frames of the held-out scenarios:
 - light response: distance from the start at each horizon of the expert and each stage's top mode, over

@@ -1,7 +1,7 @@
 """Counterfactual probes: what a trained network's top mode does when one input is changed.
 
 Open-loop averages are dominated by frames that drive straight on, and they always feed the network
-the expert's past. Closed loop depends on two behaviours they hide (docs/planner.md), probed here on
+the expert's past. Closed loop depends on two behaviours they hide (docs/experiments.md), probed here on
 the same frames with one input changed at a time:
 - light response: at frames where the ego stands before a red light on its route, how far the top
   mode gets from where the ego stands, as the frame is and with every red light turned green. A

@@ -108,3 +108,22 @@ def test_recovery_benchmark_markdown_puts_both_starts_side_by_side():
     assert _cells(lines[0])[:3] == ["planner", "NR-CLS, log's start", "NR-CLS, perturbed start"]
     assert _cells(lines[2]) == ["world_expert_planner", "0.9032", "0.7212", "0.96 / 0.86", "1.00 / 1.00",
                                 "nan / nan", "nan / nan"]
+
+
+def test_bench_worlds_markdown_rows_per_type_and_the_mean_rate():
+    summary = {"per_type": {"changing_lane": {"cpu_s": 0.183, "wall_s": 0.456}}, "mean_cpu_s": 0.2326,
+               "mean_wall_s": 0.54, "scenarios_per_second_per_core_cpu": 4.2992}
+    lines = _script("bench_worlds").markdown(summary).splitlines()
+    assert _cells(lines[0]) == ["type", "CPU s", "wall s"]
+    assert _cells(lines[2]) == ["changing_lane", "0.18", "0.46"]
+    assert _cells(lines[3]) == ["**mean**", "**0.23 (4.3 scenarios/s per core)**", "0.54"]
+
+
+def test_feature_stats_markdown_flattens_nested_statistics_one_column_per_source():
+    columns = {"av2": {"frames": 9, "lane_token_length_m": [15.43, 20.91, 27.2], "source_map": {"lanes": 12.0}},
+               "procedural:default": {"frames": 448, "lane_token_length_m": [18.4, 25.0, float("nan")],
+                                      "source_map": {"lanes": 3.0}}}
+    lines = _script("feature_stats").markdown(columns).splitlines()
+    assert _cells(lines[0]) == ["statistic", "av2", "procedural:default"]
+    assert _cells(lines[3]) == ["`lane_token_length_m`", "15.4/20.9/27.2", "18.4/25/-"]
+    assert _cells(lines[4]) == ["`source_map.lanes`", "12", "3"]
