@@ -8,7 +8,7 @@ For each checkpoint, on the frames of the held-out scenarios:
 - drift response: the top mode's sideways error from the expert's path at each horizon, as the
   frames are, turned, and moved sideways with a rigid or a drifting past.
 
-    python scripts/probe_behaviour.py --data heldout/ --checkpoint run/polaris.pt [more.pt] [--json]
+    python scripts/probe_behaviour.py --data heldout/ --checkpoint run/polaris.pt [more.pt] [--json | --markdown]
 """
 
 from __future__ import annotations
@@ -69,6 +69,35 @@ def _row(values: List[float]) -> str:
     return " ".join(f"{v:7.2f}" for v in values)
 
 
+def _horizons(values: List[float]) -> str:
+    return " / ".join(f"{v:.2f}" for v in values)
+
+
+def markdown(results: Dict[str, dict]) -> str:
+    """The docs' two tables, one row per checkpoint: the light response (metres from the start) and the
+    drift response (sideways error, m) of each stage's top mode, at each horizon."""
+    from polaris_planner.evaluation.markdown import markdown_table
+
+    first = next(iter(results.values()))
+    horizons = " / ".join(f"{h:g}" for h in first["light"]["horizons_s"])
+    light_rows, drift_rows = [], []
+    for path, result in results.items():
+        light, drift = result["light"], result["drift"]
+        name = Path(path).name
+        if light["frames"]:
+            light_rows.append([name, light["frames"], _horizons(light["expert"]),
+                               *(_horizons(light[c][s]) for s in ("refined", "proposal") for c in ("red", "red_to_green"))])
+        drift_rows.append([name, drift["frames"], *(_horizons(drift[c]["refined"]) if c in drift else "-"
+                                                    for c in ("as_is", "turned", "shifted_rigid", "shifted_drift"))])
+    light_table = markdown_table(
+        ["checkpoint", "frames at red", f"expert, {horizons} s", "red, refined", "reds turned green, refined",
+         "red, proposal", "reds turned green, proposal"], light_rows)
+    drift_table = markdown_table(
+        ["checkpoint", "frames", f"as is, refined, {horizons} s", "turned", "moved, rigid past", "moved, drifting past"],
+        drift_rows)
+    return f"{light_table}\n\n{drift_table}"
+
+
 def _print(results: Dict[str, dict]) -> None:
     for path, result in results.items():
         light, drift = result["light"], result["drift"]
@@ -103,6 +132,7 @@ def main() -> None:
                         help="past steps of the ego the network sees, as the planner option (default: all)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--json", action="store_true", help="print one JSON object keyed by checkpoint")
+    parser.add_argument("--markdown", action="store_true", help="print the docs' markdown tables")
     args = parser.parse_args()
     if min(args.light_frames, args.drift_frames) < 1:
         parser.error("--light-frames and --drift-frames must be >= 1")
@@ -112,6 +142,8 @@ def main() -> None:
         parser.exit(2, f"probe_behaviour: {error}\n")
     if args.json:
         print(json.dumps(results))
+    elif args.markdown:
+        print(markdown(results))
     else:
         _print(results)
 

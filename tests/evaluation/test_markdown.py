@@ -127,3 +127,18 @@ def test_feature_stats_markdown_flattens_nested_statistics_one_column_per_source
     assert _cells(lines[0]) == ["statistic", "av2", "procedural:default"]
     assert _cells(lines[3]) == ["`lane_token_length_m`", "15.4/20.9/27.2", "18.4/25/-"]
     assert _cells(lines[4]) == ["`source_map.lanes`", "12", "3"]
+
+
+def test_probe_behaviour_markdown_has_a_light_and_a_drift_table_per_checkpoint():
+    stage = {"proposal": [0.41, 2.2, 9.24], "refined": [0.23, 1.53, 8.16]}
+    green = {"proposal": [0.94, 3.45, 11.93], "refined": [0.78, 2.99, 10.82]}
+    results = {"/x/polaris_procedural.pt": {
+        "light": {"frames": 96, "horizons_s": [2.0, 4.0, 8.0], "expert": [0.2, 1.61, 9.28], "red": stage,
+                  "red_to_green": green},
+        "drift": {"frames": 128, "horizons_s": [2.0, 4.0, 8.0], "as_is": stage, "shifted_rigid": green}}}
+    light, drift = _script("probe_behaviour").markdown(results).split("\n\n")
+    assert _cells(light.splitlines()[0])[2] == "expert, 2 / 4 / 8 s"
+    assert _cells(light.splitlines()[2]) == ["polaris_procedural.pt", "96", "0.20 / 1.61 / 9.28", "0.23 / 1.53 / 8.16",
+                                             "0.78 / 2.99 / 10.82", "0.41 / 2.20 / 9.24", "0.94 / 3.45 / 11.93"]
+    assert _cells(drift.splitlines()[2]) == ["polaris_procedural.pt", "128", "0.23 / 1.53 / 8.16", "-",
+                                             "0.78 / 2.99 / 10.82", "-"]
