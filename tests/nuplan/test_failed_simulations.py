@@ -85,6 +85,20 @@ def test_the_failure_is_reported_and_scored_zero_over_both_scenarios(failing_run
     assert set(challenge["metric_means"]) == {FAILING, REPLAY}
 
 
+def test_read_results_prints_the_runs_scores_again_as_markdown(failing_run):
+    """`--read-results --markdown` simulates nothing and prints the scores the run's JSON gave."""
+    challenge, output_dir = failing_run
+    out = output_dir.parents[3]  # <out>/exp/benchmark/<challenge>/<worker>
+    command = [sys.executable, str(SCRIPT), "--read-results", "--markdown", "--challenges", CHALLENGE, "--out", str(out)]
+    process = subprocess.run(command, capture_output=True, text=True, cwd=REPO_ROOT, timeout=300)
+    assert process.returncode == 0, process.stderr[-3000:]
+    lines = process.stdout.strip().splitlines()
+    assert lines[0] == "| planner | NR-CLS | failed |"
+    scores = challenge["scores"]
+    assert lines[2:] == [f"| {planner} | {scores[planner]['score']:.4f} | {scores[planner]['failed']}/2 |"
+                         for planner in sorted(scores)]
+
+
 def test_nuboards_overview_shows_each_types_score_under_its_type(failing_run):
     from bokeh.document import Document
     from nuplan.planning.nuboard.base.data_class import NuBoardFile
