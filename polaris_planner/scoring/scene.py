@@ -15,7 +15,7 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from polaris_planner.contract import AgentType, MapElementType, PolarisSample
-from polaris_planner.evaluation.paths import PathHeadingConfig, path_headings
+from polaris_planner.geometry.paths import PathHeadingConfig, path_headings
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from typing import List, Optional, Tuple
 import numpy as np
 from scipy.signal import savgol_filter
 
-from polaris_planner.evaluation.paths import PathHeadingConfig, path_headings
+from polaris_planner.geometry.paths import PathHeadingConfig, path_headings
 
 
 @dataclass(frozen=True)

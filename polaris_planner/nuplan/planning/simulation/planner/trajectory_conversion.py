@@ -9,7 +9,7 @@ path is therefore first smoothed over time (a Savitzky-Golay filter, `smoothing_
 at the current pose), which leaves positions where they were (ADE unchanged on held-out frames). The LQR tracker of every nuPlan experiment fits its reference
 velocity by projecting pose displacements onto the pose headings and its curvature from heading
 changes, so headings decide how the plan is driven. They come from the path itself
-(`evaluation.paths.path_headings`: central chords, held where the ego barely moves). Two details keep
+(`geometry.paths.path_headings`: central chords, held where the ego barely moves). Two details keep
 standstill and creeping stable: a point that would move the ego backwards is held in place (networks
 jitter by centimetres around a stop, and a reversed chord would flip the heading by 180 degrees), and
 a plan that travels less than `standstill_distance` in total is a stop at the current pose. The states

@@ -17,7 +17,7 @@ from nuplan.planning.training.modeling.torch_module_wrapper import TorchModuleWr
 from nuplan.planning.training.modeling.types import FeaturesType, TargetsType
 from nuplan.planning.training.preprocessing.features.trajectory import Trajectory
 
-from polaris_planner.evaluation.paths import path_headings
+from polaris_planner.geometry.paths import path_headings
 from polaris_planner.features.config import FeatureConfig
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.polaris import Polaris
