@@ -29,10 +29,10 @@ from typing import Any, Dict, Iterator, List, Literal, Optional, Sequence, Tuple
 import numpy as np
 from tqdm import tqdm
 
-from ..checkpoints import config_from_dict, config_to_dict
-from ..contract import CONTRACT_VERSION, PolarisSample, sample_from_dict
-from .features import Av2FeatureConfig, Av2SampleMeta, build_sample, scored_track_ids
-from .reader import Av2FormatError, find_scenarios, read_scenario
+from polaris_planner.av2.features import Av2FeatureConfig, Av2SampleMeta, build_sample, scored_track_ids
+from polaris_planner.av2.reader import Av2FormatError, find_scenarios, read_scenario
+from polaris_planner.checkpoints import config_from_dict, config_to_dict
+from polaris_planner.contract import CONTRACT_VERSION, PolarisSample, sample_from_dict
 
 logger = logging.getLogger(__name__)
 

@@ -14,12 +14,12 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Dict, List
 
-from ..model.config import PolarisConfig
-from ..training.cli import apply_overrides
-from .cache import preprocess
-from .dataset import Av2Dataset, LoaderConfig
-from .ensemble import EnsembleConfig, ensemble_submissions
-from .features import Av2FeatureConfig
+from polaris_planner.av2.cache import preprocess
+from polaris_planner.av2.dataset import Av2Dataset, LoaderConfig
+from polaris_planner.av2.ensemble import EnsembleConfig, ensemble_submissions
+from polaris_planner.av2.features import Av2FeatureConfig
+from polaris_planner.model.config import PolarisConfig
+from polaris_planner.training.cli import apply_overrides
 
 logger = logging.getLogger(__name__)
 
@@ -121,8 +121,8 @@ def _preprocess(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from ..training.head_health import LIVE_UNITS_PREFIX
-    from .train import Av2TrainConfig, train
+    from polaris_planner.av2.train import Av2TrainConfig, train
+    from polaris_planner.training.head_health import LIVE_UNITS_PREFIX
 
     config = Av2TrainConfig(
         train_cache=args.train_cache, val_cache=args.val_cache, out_dir=args.out,
@@ -148,7 +148,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _predictions(args: argparse.Namespace):
-    from .predict import load_av2_model, predict
+    from polaris_planner.av2.predict import load_av2_model, predict
 
     model, features = load_av2_model(args.checkpoint, args.device)
     dataset = Av2Dataset(args.cache, expected_config=features, centers="scored" if args.multi_agent else "focal",
@@ -158,7 +158,7 @@ def _predictions(args: argparse.Namespace):
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from .predict import multi_agent_scores, single_agent_metrics
+    from polaris_planner.av2.predict import multi_agent_scores, single_agent_metrics
 
     predictions = _predictions(args)
     result: Dict[str, Any] = {"single_agent": single_agent_metrics(predictions)}
@@ -171,8 +171,8 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _submit(args: argparse.Namespace) -> int:
-    from .predict import multi_agent_predictions, single_agent_predictions
-    from .submission import write_submission
+    from polaris_planner.av2.predict import multi_agent_predictions, single_agent_predictions
+    from polaris_planner.av2.submission import write_submission
 
     predictions = _predictions(args)
     scenarios = multi_agent_predictions(predictions) if args.multi_agent else single_agent_predictions(predictions)
@@ -191,7 +191,7 @@ def _ensemble(args: argparse.Namespace) -> int:
 
 
 def _convert(args: argparse.Namespace) -> int:
-    from .convert import convert_checkpoint
+    from polaris_planner.av2.convert import convert_checkpoint
 
     path = convert_checkpoint(args.published, args.out, trust_pickle=args.trust_pickle)
     _emit(args, {"checkpoint": str(path)},
@@ -202,11 +202,11 @@ def _convert(args: argparse.Namespace) -> int:
 def run_av2(args: argparse.Namespace) -> int:
     """Dispatch a parsed `av2` command; returns the process exit code (2 with a one-line message on
     bad input: unreadable files, mismatched caches or checkpoints, malformed submissions)."""
-    from ..checkpoints import CheckpointError
-    from .cache import Av2CacheError
-    from .convert import ConversionError
-    from .reader import Av2FormatError
-    from .submission import SubmissionError
+    from polaris_planner.av2.cache import Av2CacheError
+    from polaris_planner.av2.convert import ConversionError
+    from polaris_planner.av2.reader import Av2FormatError
+    from polaris_planner.av2.submission import SubmissionError
+    from polaris_planner.checkpoints import CheckpointError
 
     try:
         return int(args.av2_handler(args))

@@ -29,10 +29,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-from ..model.blocks import masked_max
-from ..model.config import PolarisConfig
-from ..model.map_encoder import PointNet
-from ..model.polaris import Polaris
+from polaris_planner.model.blocks import masked_max
+from polaris_planner.model.config import PolarisConfig
+from polaris_planner.model.map_encoder import PointNet
+from polaris_planner.model.polaris import Polaris
 
 Transform = Callable[[Tensor], Tensor]
 PUBLISHED_LIGHTNING_PREFIX = "net."
@@ -262,8 +262,8 @@ def read_published_state_dict(path: Path | str, trust_pickle: bool = False) -> D
 
 def convert_checkpoint(source: Path | str, target: Path | str, trust_pickle: bool = False) -> Path:
     """Published checkpoint -> one of ours (exported form) with the matching network and feature configs."""
-    from ..checkpoints import save_checkpoint
-    from .features import Av2FeatureConfig
+    from polaris_planner.av2.features import Av2FeatureConfig
+    from polaris_planner.checkpoints import save_checkpoint
 
     theirs = read_published_state_dict(source, trust_pickle)
     config = published_model_config(theirs)

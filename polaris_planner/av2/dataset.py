@@ -14,9 +14,9 @@ from typing import List, Optional, Sequence, Tuple
 import pytorch_lightning as pl
 from torch.utils.data import DataLoader, Dataset
 
-from ..contract import PolarisBatch, PolarisSample, collate
-from .cache import SAMPLES_DIR, Av2CacheError, Centers, load_sample, read_cache_header, read_cache_index
-from .features import Av2FeatureConfig, Av2SampleMeta
+from polaris_planner.av2.cache import SAMPLES_DIR, Av2CacheError, Centers, load_sample, read_cache_header, read_cache_index
+from polaris_planner.av2.features import Av2FeatureConfig, Av2SampleMeta
+from polaris_planner.contract import PolarisBatch, PolarisSample, collate
 
 
 class Av2Dataset(Dataset):

@@ -24,7 +24,7 @@ from typing import Dict, List, Sequence, Tuple
 import numpy as np
 from tqdm import tqdm
 
-from .submission import ScenarioPrediction, SubmissionError, read_submission, write_submission
+from polaris_planner.av2.submission import ScenarioPrediction, SubmissionError, read_submission, write_submission
 
 logger = logging.getLogger(__name__)
 

@@ -19,10 +19,10 @@ from typing import Dict, List, Literal, Optional, Tuple
 
 import numpy as np
 
-from ..contract import AgentType, MapElementType, PolarisSample, empty_sample
-from ..geometry.polar import heading_to_local, rotate_vectors, to_local_frame
-from .polylines import crosswalk_outlines, lane_centerlines
-from .reader import Av2Scenario, TrackCategory
+from polaris_planner.av2.polylines import crosswalk_outlines, lane_centerlines
+from polaris_planner.av2.reader import Av2Scenario, TrackCategory
+from polaris_planner.contract import AgentType, MapElementType, PolarisSample, empty_sample
+from polaris_planner.geometry.polar import heading_to_local, rotate_vectors, to_local_frame
 
 # AV2 object types (data schema) onto the contract's four actor types. Buses drive like vehicles;
 # motorcyclists share the cyclists' two-wheeler dynamics; static, background, construction and

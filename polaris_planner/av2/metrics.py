@@ -22,7 +22,7 @@ from typing import Dict, Optional
 import numpy as np
 import torch
 
-from ..evaluation.metrics import ForecastMetricConfig, forecast_errors, forecast_metrics
+from polaris_planner.evaluation.metrics import ForecastMetricConfig, forecast_errors, forecast_metrics
 
 __all__ = [
     "ForecastMetricConfig",

@@ -6,7 +6,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .reader import Av2LaneSegment, Av2PedestrianCrossing
+from polaris_planner.av2.reader import Av2LaneSegment, Av2PedestrianCrossing
 
 
 def resample_polyline(points: np.ndarray, count: int) -> np.ndarray:

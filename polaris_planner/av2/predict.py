@@ -18,15 +18,15 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from ..checkpoints import CheckpointError, load_checkpoint
-from ..geometry.polar import from_local_frame
-from ..model.polaris import Polaris
-from .convert import PUBLISHED_METADATA_KEY, build_published_model
-from .dataset import Av2Dataset, LoaderConfig, collate_with_meta
-from .features import Av2FeatureConfig, Av2SampleMeta
-from .joint import joint_worlds
-from .metrics import forecast_metrics, multi_agent_metrics
-from .submission import ScenarioPrediction
+from polaris_planner.av2.convert import PUBLISHED_METADATA_KEY, build_published_model
+from polaris_planner.av2.dataset import Av2Dataset, LoaderConfig, collate_with_meta
+from polaris_planner.av2.features import Av2FeatureConfig, Av2SampleMeta
+from polaris_planner.av2.joint import joint_worlds
+from polaris_planner.av2.metrics import forecast_metrics, multi_agent_metrics
+from polaris_planner.av2.submission import ScenarioPrediction
+from polaris_planner.checkpoints import CheckpointError, load_checkpoint
+from polaris_planner.geometry.polar import from_local_frame
+from polaris_planner.model.polaris import Polaris
 
 
 @dataclass

@@ -17,14 +17,14 @@ from typing import Dict, List, Optional
 
 import pytorch_lightning as pl
 
-from ..checkpoints import export_checkpoint
-from ..model.config import PolarisConfig
-from ..training.callbacks import ThroughputMonitor
-from ..training.head_health import HeadActivityMonitor
-from ..training.lightning_module import PolarisLightningModule
-from ..training.optim import OptimConfig
-from ..training.train import CHECKPOINT_DIR, EXPORTED_CHECKPOINT, LAST_CHECKPOINT, resolve_resume
-from .dataset import Av2DataModule, LoaderConfig
+from polaris_planner.av2.dataset import Av2DataModule, LoaderConfig
+from polaris_planner.checkpoints import export_checkpoint
+from polaris_planner.model.config import PolarisConfig
+from polaris_planner.training.callbacks import ThroughputMonitor
+from polaris_planner.training.head_health import HeadActivityMonitor
+from polaris_planner.training.lightning_module import PolarisLightningModule
+from polaris_planner.training.optim import OptimConfig
+from polaris_planner.training.train import CHECKPOINT_DIR, EXPORTED_CHECKPOINT, LAST_CHECKPOINT, resolve_resume
 
 logger = logging.getLogger(__name__)
 

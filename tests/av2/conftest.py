@@ -8,7 +8,7 @@ import pytest
 
 from polaris_planner.av2.reader import Av2Scenario, read_scenario
 
-from .synthetic import write_scenario
+from tests.av2.synthetic import write_scenario
 
 # The repository's parent holds shared/ (the steering checkout lays it beside the project).
 REAL_SCENARIO_DIR = (

@@ -10,7 +10,7 @@ from polaris_planner.av2.cache import Av2CacheError, preprocess, read_cache_inde
 from polaris_planner.av2.dataset import Av2Dataset, collate_with_meta
 from polaris_planner.av2.features import Av2FeatureConfig
 
-from .synthetic import write_scenario
+from tests.av2.synthetic import write_scenario
 
 
 @pytest.fixture

@@ -16,7 +16,7 @@ from polaris_planner.av2.convert import (
 )
 from polaris_planner.model.polaris import Polaris
 
-from .published_spec import parameter_count, published_spec, random_published_state_dict
+from tests.av2.published_spec import parameter_count, published_spec, random_published_state_dict
 
 
 def test_spec_matches_the_reference_parameter_counts():

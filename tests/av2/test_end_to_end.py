@@ -17,7 +17,7 @@ from polaris_planner.av2.submission import read_submission
 from polaris_planner.checkpoints import save_checkpoint
 from polaris_planner.model.polaris import Polaris
 
-from .conftest import tiny_model_config
+from tests.av2.conftest import tiny_model_config
 
 
 def _checkpoint(path: Path, seed: int) -> Path:

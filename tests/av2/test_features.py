@@ -20,7 +20,7 @@ from polaris_planner.av2.polylines import lane_centerlines, resample_polyline, r
 from polaris_planner.av2.reader import read_scenario
 from polaris_planner.contract import AgentType, MapElementType, collate
 
-from .synthetic import write_scenario
+from tests.av2.synthetic import write_scenario
 
 
 @pytest.fixture

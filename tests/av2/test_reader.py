@@ -17,7 +17,7 @@ from polaris_planner.av2.reader import (
     scenario_files,
 )
 
-from .synthetic import NUM_STEPS, SCENARIO_ID, scenario_records, to_global, write_scenario
+from tests.av2.synthetic import NUM_STEPS, SCENARIO_ID, scenario_records, to_global, write_scenario
 
 
 def test_real_scenario_contents(real_scenario):

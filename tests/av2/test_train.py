@@ -10,8 +10,8 @@ from polaris_planner.av2.cli import main
 from polaris_planner.av2.features import Av2FeatureConfig
 from polaris_planner.checkpoints import load_checkpoint
 
-from .conftest import tiny_model_config
-from .synthetic import write_scenario
+from tests.av2.conftest import tiny_model_config
+from tests.av2.synthetic import write_scenario
 
 TINY_OPTIONS = [f"{k}={v}" for k, v in {
     "hidden_dim": 16, "num_heads": 2, "relative_ff_dim": 32, "decoder_ff_dim": 32, "head_hidden_dim": 32,

@@ -12,7 +12,7 @@ from polaris_planner.scene.schema import LightStatus
 from polaris_planner.worlds import behaviour_problems, check_scenario, generate_scenario, supported_types
 from polaris_planner.worlds.checks import ego_boxes, track_boxes
 
-from .conftest import SEEDS, unfiltered
+from tests.worlds.conftest import SEEDS, unfiltered
 
 
 @pytest.mark.parametrize("seed", SEEDS)

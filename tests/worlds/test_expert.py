@@ -11,7 +11,7 @@ from polaris_planner.scene.schema import DT, FUTURE_STEPS
 from polaris_planner.worlds import WorldConfig
 from polaris_planner.worlds.expert import WorldExpert
 
-from .conftest import generated
+from tests.worlds.conftest import generated
 
 
 def _lateral_offset(xy: np.ndarray, path: np.ndarray) -> np.ndarray:

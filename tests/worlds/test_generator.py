@@ -15,7 +15,7 @@ from polaris_planner.worlds import WorldConfig, check_scenario, generate_scenari
 from polaris_planner.worlds.config import PerceptionConfig
 from polaris_planner.worlds.generator import GenerationError, attempt_scenario, scenario_token
 
-from .conftest import SEEDS, generated, same_world, world_fingerprint
+from tests.worlds.conftest import SEEDS, generated, same_world, world_fingerprint
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -14,7 +14,7 @@ from polaris_planner.scene.schema import HISTORY_STEPS
 from polaris_planner.worlds.expert import WorldExpert
 from polaris_planner.worlds.labels import labelled_scenario
 
-from .conftest import generated
+from tests.worlds.conftest import generated
 
 
 def _shifted_past(scenario, row: int, lateral: float):

@@ -26,7 +26,7 @@ from polaris_planner.worlds.config import RealismConfig
 from polaris_planner.worlds.observation import MIN_LANE_WIDTH, visible_light_steps
 from polaris_planner.worlds.presets import PRESET_NAMES, world_preset
 
-from .conftest import generated
+from tests.worlds.conftest import generated
 
 SHARES = ("unknown_speed_limit_share", "hidden_light_share", "resample_share", "split_share", "width_variation_share",
           "clutter_share", "crowd_share", "short_track_share")

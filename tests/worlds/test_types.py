@@ -12,7 +12,7 @@ from shapely.geometry import Polygon
 from polaris_planner.scene.schema import FUTURE_STEPS, HISTORY_STEPS, SIMULATION_STEPS, TrackType
 from polaris_planner.worlds import SCENARIO_TYPES, behaviour_problems, supported_types
 
-from .conftest import SEEDS, unfiltered
+from tests.worlds.conftest import SEEDS, unfiltered
 
 SEED = SEEDS[0]
 
