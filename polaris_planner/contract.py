@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Dict, List, Mapping, Sequence, Tuple
+from typing import Dict, Mapping, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -251,12 +251,6 @@ def _pad_to(array: np.ndarray, spec: FieldSpec, target: Mapping[str, int]) -> np
     if all(w == (0, 0) for w in widths):
         return array
     return np.pad(array, widths, mode="constant", constant_values=spec.pad)
-
-
-def uncollate(batch: PolarisBatch) -> List[PolarisSample]:
-    """Split a batch back into samples (padding kept); used by caches and tests."""
-    arrays = {k: v.detach().cpu().numpy() for k, v in batch.as_dict().items()}
-    return [PolarisSample(**{k: v[i] for k, v in arrays.items()}) for i in range(batch.batch_size)]
 
 
 def sample_from_dict(arrays: Mapping[str, np.ndarray]) -> PolarisSample:

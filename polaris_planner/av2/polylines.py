@@ -9,11 +9,6 @@ import numpy as np
 from polaris_planner.av2.reader import Av2LaneSegment, Av2PedestrianCrossing
 
 
-def resample_polyline(points: np.ndarray, count: int) -> np.ndarray:
-    """`count` points equally spaced by arc length along one (K, D) polyline (see `resample_polylines`)."""
-    return resample_polylines([points], count)[0]
-
-
 def resample_polylines(polylines: Sequence[np.ndarray], count: int) -> np.ndarray:
     """(N, count, D): each (K_i, D) polyline resampled to `count` points equally spaced by arc length,
     both ends included.

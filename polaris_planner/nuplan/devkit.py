@@ -16,10 +16,6 @@ DEVKIT_MISSING_MESSAGE = (
 )
 
 
-class DevkitMissingError(ImportError):
-    """nuplan-devkit is needed for this command but is not importable."""
-
-
 def devkit_available() -> bool:
     """True when the `nuplan` package can be found (it is not imported)."""
     return importlib.util.find_spec("nuplan") is not None
@@ -28,9 +24,3 @@ def devkit_available() -> bool:
 def tuplan_garage_available() -> bool:
     """True when tuplan_garage (PDM planners) can be found."""
     return importlib.util.find_spec("tuplan_garage") is not None
-
-
-def require_devkit() -> None:
-    """Raise DevkitMissingError with installation instructions when the devkit is missing."""
-    if not devkit_available():
-        raise DevkitMissingError(DEVKIT_MISSING_MESSAGE)

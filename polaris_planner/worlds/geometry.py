@@ -84,12 +84,6 @@ def tangents(xy: np.ndarray) -> np.ndarray:
     return delta / np.hypot(delta[:, 0], delta[:, 1])[:, None]
 
 
-def tangent_headings(xy: np.ndarray) -> np.ndarray:
-    """(K,) unwrapped tangent headings of a smooth polyline."""
-    t = tangents(xy)
-    return np.unwrap(atan2(t[:, 1], t[:, 0]))
-
-
 def turning(t: np.ndarray) -> np.ndarray:
     """(K,) signed heading change (rad) between the neighbours of each sample of unit tangents `t`
     (2 tan(angle / 2) = 2 cross / (1 + dot), which is the angle to within angle^3 / 12)."""

@@ -16,7 +16,7 @@ from polaris_planner.av2.features import (
     build_sample,
     scored_track_ids,
 )
-from polaris_planner.av2.polylines import lane_centerlines, resample_polyline, resample_polylines
+from polaris_planner.av2.polylines import lane_centerlines, resample_polylines
 from polaris_planner.av2.reader import read_scenario
 from polaris_planner.contract import AgentType, MapElementType, collate
 
@@ -135,13 +135,13 @@ def test_meta_round_trip(synthetic):
 
 
 def test_resample_polyline():
-    out = resample_polyline(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 2.0]]), 4)
+    out = resample_polylines([np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 2.0]])], 4)[0]
     np.testing.assert_allclose(out, [[0, 0], [1, 0], [1, 1], [1, 2]], atol=1e-12)
-    np.testing.assert_allclose(resample_polyline(np.array([[3.0, 4.0]]), 3), [[3, 4]] * 3)
+    np.testing.assert_allclose(resample_polylines([np.array([[3.0, 4.0]])], 3)[0], [[3, 4]] * 3)
     batch = resample_polylines([np.array([[0.0, 0.0], [0.0, 0.0]]), np.array([[0.0, 0.0], [2.0, 0.0]])], 3)
     np.testing.assert_allclose(batch[1], [[0, 0], [1, 0], [2, 0]])
     with pytest.raises(ValueError, match="at least 2"):
-        resample_polyline(np.zeros((2, 2)), 1)
+        resample_polylines([np.zeros((2, 2))], 1)
 
 
 def test_real_scenario_sample(real_scenario):

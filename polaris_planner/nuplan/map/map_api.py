@@ -59,8 +59,6 @@ OBJECT_LAYERS: Tuple[SemanticMapLayer, ...] = (
 )
 # Layers whose objects never overlap on nuPlan's maps: a point query returns at most one of them.
 EXCLUSIVE_LAYERS: Tuple[SemanticMapLayer, ...] = (SemanticMapLayer.LANE, SemanticMapLayer.ROADBLOCK)
-# Layers that only answer geometric queries (is_in_layer, distances).
-GEOMETRY_ONLY_LAYERS: Tuple[SemanticMapLayer, ...] = (SemanticMapLayer.DRIVABLE_AREA, SemanticMapLayer.TURN_STOP)
 
 
 class MapSource(Protocol):
