@@ -13,7 +13,8 @@ from typing import Iterable, List, Optional, Sequence, Set, Tuple
 import numpy as np
 
 from polaris_planner.contract import MapElementType, PolarisSample
-from polaris_planner.features.snapshot import MapElement, SceneSnapshot, SnapshotMap
+from polaris_planner.features.map_element import MapElement
+from polaris_planner.features.snapshot import SceneSnapshot, SnapshotMap
 from polaris_planner.geometry.polar import pose_to_local, wrap_angle
 
 Trajectory = Tuple[np.ndarray, np.ndarray]  # (F, 2) ego-frame positions, (F,) ego-frame headings

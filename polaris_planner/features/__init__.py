@@ -7,17 +7,10 @@ from polaris_planner.features.augment import augment_sample, drop_ego_history, p
 from polaris_planner.features.builder import build_sample
 from polaris_planner.features.config import AugmentationConfig, FeatureConfig
 from polaris_planner.features.from_scenario import snapshot_from_scenario, snapshot_map
+from polaris_planner.features.map_element import MapElement, SnapshotError
 from polaris_planner.features.map_index import MapIndex
 from polaris_planner.features.map_window import MapFetcher, MapWindow
-from polaris_planner.features.snapshot import (
-    AgentHistories,
-    EgoHistory,
-    Futures,
-    MapElement,
-    SceneSnapshot,
-    SnapshotError,
-    SnapshotMap,
-)
+from polaris_planner.features.snapshot import AgentHistories, EgoHistory, Futures, SceneSnapshot, SnapshotMap
 
 __all__ = [
     "AgentHistories",

@@ -13,15 +13,8 @@ import numpy as np
 
 from polaris_planner.contract import AgentType, MapElementType, TrafficLightState
 from polaris_planner.features.agents import left_window, right_window
-from polaris_planner.features.snapshot import (
-    AgentHistories,
-    EgoHistory,
-    Futures,
-    MapElement,
-    SceneSnapshot,
-    SnapshotError,
-    SnapshotMap,
-)
+from polaris_planner.features.map_element import MapElement, SnapshotError
+from polaris_planner.features.snapshot import AgentHistories, EgoHistory, Futures, SceneSnapshot, SnapshotMap
 from polaris_planner.scene.schema import LightStatus, MapData, Scenario, TrackType
 
 TRACK_TO_AGENT_TYPE = {

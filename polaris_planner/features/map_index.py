@@ -12,16 +12,14 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import TYPE_CHECKING, Dict, List, Mapping, Sequence, Tuple
+from typing import Dict, List, Mapping, Sequence, Tuple
 
 import numpy as np
 import shapely
 
 from polaris_planner.contract import MapElementType, TrafficLightState
+from polaris_planner.features.map_element import MapElement
 from polaris_planner.features.polylines import PackedPolylines
-
-if TYPE_CHECKING:
-    from polaris_planner.features.snapshot import MapElement
 
 logger = logging.getLogger(__name__)
 
@@ -43,7 +41,7 @@ class MapIndex:
     `element_has_speed_limit`.
     """
 
-    def __init__(self, elements: Sequence["MapElement"], max_segment_length: float, points_per_element: int) -> None:
+    def __init__(self, elements: Sequence[MapElement], max_segment_length: float, points_per_element: int) -> None:
         if not max_segment_length > 0:
             raise ValueError(f"max_segment_length must be > 0, got {max_segment_length}")
         if points_per_element < 2:
@@ -62,7 +60,7 @@ class MapIndex:
         self._build_segments(packed, closed, usable, [e.element_type for e in elements])
         self._build_tree()
 
-    def _build_elements(self, elements: Sequence["MapElement"]) -> None:
+    def _build_elements(self, elements: Sequence[MapElement]) -> None:
         self.element_ids: List[str] = [e.id for e in elements]
         self.element_code: Dict[str, int] = {eid: i for i, eid in enumerate(self.element_ids)}
         self.roadblock_code: Dict[str, int] = {}

@@ -13,7 +13,8 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from polaris_planner.features.snapshot import MapElement, SnapshotMap
+from polaris_planner.features.map_element import MapElement
+from polaris_planner.features.snapshot import SnapshotMap
 
 # fetch(centre_xy (2,), radius) -> every map element touching the disc
 MapFetcher = Callable[[np.ndarray, float], Sequence[MapElement]]

@@ -13,24 +13,12 @@ from typing import Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from polaris_planner.contract import AgentType, MapElementType, TrafficLightState
+from polaris_planner.contract import AgentType, TrafficLightState
+from polaris_planner.features.map_element import MapElement, SnapshotError, checked_array
 from polaris_planner.features.map_index import MapIndex
 from polaris_planner.scene.schema import VehicleParameters
 
 _DEFAULT_VEHICLE = VehicleParameters()
-
-
-class SnapshotError(ValueError):
-    """A snapshot is malformed; the message names the offending field."""
-
-
-def _array(value, name: str, dtype, shape: Tuple[Optional[int], ...]) -> np.ndarray:
-    """Coerce to `dtype` and check the rank and the fixed dimensions (None = any size)."""
-    array = np.asarray(value, dtype=dtype)
-    if array.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, array.shape)):
-        expected = tuple("*" if s is None else s for s in shape)
-        raise SnapshotError(f"{name}: expected shape {expected}, got {array.shape}")
-    return array
 
 
 @dataclass(eq=False)
@@ -44,13 +32,13 @@ class EgoHistory:
     width: float = _DEFAULT_VEHICLE.width
 
     def __post_init__(self) -> None:
-        self.pose = _array(self.pose, "ego.pose", np.float64, (None, 3))
+        self.pose = checked_array(self.pose, "ego.pose", np.float64, (None, 3))
         steps = self.pose.shape[0]
         if steps < 1:
             raise SnapshotError("ego.pose: needs at least the current step")
-        self.velocity = _array(self.velocity, "ego.velocity", np.float64, (steps, 2))
+        self.velocity = checked_array(self.velocity, "ego.velocity", np.float64, (steps, 2))
         valid = np.ones(steps, dtype=bool) if self.valid is None else self.valid
-        self.valid = _array(valid, "ego.valid", np.bool_, (steps,))
+        self.valid = checked_array(valid, "ego.valid", np.bool_, (steps,))
         if not self.valid[-1]:
             raise SnapshotError("ego.valid: the current (last) step must be observed")
         if not (np.isfinite(self.pose[-1]).all() and np.isfinite(self.velocity[-1]).all()):
@@ -79,15 +67,15 @@ class AgentHistories:
     def __post_init__(self) -> None:
         self.ids = list(self.ids)
         count = len(self.ids)
-        self.types = _array(self.types, "agents.types", np.int64, (count,))
+        self.types = checked_array(self.types, "agents.types", np.int64, (count,))
         known = np.isin(self.types, [int(t) for t in AgentType])
         if not known.all():
             raise SnapshotError(f"agents.types: unknown AgentType values {sorted(set(self.types[~known].tolist()))}")
-        self.size = _array(self.size, "agents.size", np.float64, (count, 2))
-        self.pose = _array(self.pose, "agents.pose", np.float64, (count, None, 3))
+        self.size = checked_array(self.size, "agents.size", np.float64, (count, 2))
+        self.pose = checked_array(self.pose, "agents.pose", np.float64, (count, None, 3))
         steps = self.pose.shape[1]
-        self.velocity = _array(self.velocity, "agents.velocity", np.float64, (count, steps, 2))
-        self.valid = _array(self.valid, "agents.valid", np.bool_, (count, steps))
+        self.velocity = checked_array(self.velocity, "agents.velocity", np.float64, (count, steps, 2))
+        self.valid = checked_array(self.valid, "agents.valid", np.bool_, (count, steps))
 
     @classmethod
     def empty(cls, steps: int) -> "AgentHistories":
@@ -111,46 +99,17 @@ class Futures:
     ego_valid: Optional[np.ndarray] = None  # (F,); None = all observed
 
     def __post_init__(self) -> None:
-        self.ego_pose = _array(self.ego_pose, "future.ego_pose", np.float64, (None, 3))
+        self.ego_pose = checked_array(self.ego_pose, "future.ego_pose", np.float64, (None, 3))
         steps = self.ego_pose.shape[0]
         valid = np.ones(steps, dtype=bool) if self.ego_valid is None else self.ego_valid
-        self.ego_valid = _array(valid, "future.ego_valid", np.bool_, (steps,))
-        self.agent_pose = _array(self.agent_pose, "future.agent_pose", np.float64, (None, steps, 3))
+        self.ego_valid = checked_array(valid, "future.ego_valid", np.bool_, (steps,))
+        self.agent_pose = checked_array(self.agent_pose, "future.agent_pose", np.float64, (None, steps, 3))
         count = self.agent_pose.shape[0]
-        self.agent_valid = _array(self.agent_valid, "future.agent_valid", np.bool_, (count, steps))
+        self.agent_valid = checked_array(self.agent_valid, "future.agent_valid", np.bool_, (count, steps))
 
     @property
     def steps(self) -> int:
         return int(self.ego_pose.shape[0])
-
-
-@dataclass(eq=False)
-class MapElement:
-    """One map polyline. Lanes / lane connectors: centerline (K >= 2, driving direction);
-    crosswalks: the outline ring (K >= 3, not closed). `roadblock_id` is the lane's roadblock
-    (connector: its roadblock connector), None for crosswalks. `traffic_light_controlled` is carried
-    for adapters and plots; the light STATE comes from `SceneSnapshot.traffic_lights`."""
-
-    id: str
-    element_type: MapElementType
-    points: np.ndarray
-    roadblock_id: Optional[str] = None
-    speed_limit: Optional[float] = None  # m/s
-    traffic_light_controlled: bool = False
-
-    def __post_init__(self) -> None:
-        self.id = str(self.id)  # devkit ids may be ints; lights and routes are matched as strings
-        if self.roadblock_id is not None:
-            self.roadblock_id = str(self.roadblock_id)
-        self.element_type = MapElementType(self.element_type)
-        self.points = _array(self.points, f"map element {self.id!r} points", np.float64, (None, 2))
-        minimum = 3 if self.element_type == MapElementType.CROSSWALK else 2
-        if self.points.shape[0] < minimum:
-            raise SnapshotError(f"map element {self.id!r}: needs >= {minimum} points, got {self.points.shape[0]}")
-        if not np.isfinite(self.points).all():
-            raise SnapshotError(f"map element {self.id!r}: points are not finite")
-        if self.speed_limit is not None and not (np.isfinite(self.speed_limit) and self.speed_limit >= 0):
-            raise SnapshotError(f"map element {self.id!r}: speed limit must be finite and >= 0, got {self.speed_limit}")
 
 
 class SnapshotMap:

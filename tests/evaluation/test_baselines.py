@@ -12,7 +12,8 @@ from polaris_planner.evaluation.baselines import (
     lane_following,
     lane_following_from_snapshot,
 )
-from polaris_planner.features.snapshot import AgentHistories, EgoHistory, MapElement, SceneSnapshot, SnapshotMap
+from polaris_planner.features.map_element import MapElement
+from polaris_planner.features.snapshot import AgentHistories, EgoHistory, SceneSnapshot, SnapshotMap
 from polaris_planner.geometry.polar import pose_to_global
 
 

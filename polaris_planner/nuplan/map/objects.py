@@ -1,6 +1,7 @@
 """Map objects of a synthetic map: lanes, lane connectors, roadblocks (and connectors), polygons.
 
-Each object keeps a reference to its `PolarisMap` and resolves graph links (incoming/outgoing edges,
+Each object keeps a reference to its `PolarisMap` (typed as the devkit's `AbstractMap`, so that this
+module does not import the map that imports it) and resolves graph links (incoming/outgoing edges,
 parents, stop lines) through it by id, so objects are created once per map and links never copy data.
 Pickling an object pickles its map (which pickles as a small recipe) plus the object's layer and id.
 """
@@ -10,10 +11,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING, Any, List, Optional, Tuple
+from typing import Any, List, Optional, Tuple
 
 import numpy as np
 from nuplan.common.actor_state.state_representation import Point2D
+from nuplan.common.maps.abstract_map import AbstractMap
 from nuplan.common.maps.abstract_map_objects import (
     Intersection,
     Lane,
@@ -29,9 +31,6 @@ from shapely.geometry import Point, Polygon
 
 from polaris_planner.nuplan.map.polyline import PolarisPolyline
 from polaris_planner.scene import schema
-
-if TYPE_CHECKING:
-    from polaris_planner.nuplan.map.map_api import PolarisMap
 
 
 @dataclass(frozen=True)
@@ -55,7 +54,7 @@ def ring_polygon(points: np.ndarray, object_id: str) -> Polygon:
     return polygon
 
 
-def _lookup(map_api: "PolarisMap", layer: SemanticMapLayer, object_id: str) -> Any:
+def _lookup(map_api: AbstractMap, layer: SemanticMapLayer, object_id: str) -> Any:
     """Unpickling helper: the object with this id in the (unpickled) map."""
     return map_api.get_map_object(object_id, layer)
 
@@ -64,7 +63,7 @@ class _MapMember:
     """Pickles as (map, layer, id) so an object and its map stay one graph after unpickling."""
 
     id: str
-    _map: "PolarisMap"
+    _map: AbstractMap
     _layer: SemanticMapLayer
 
     def __reduce__(self) -> Tuple[Any, Tuple[Any, ...]]:
@@ -74,7 +73,7 @@ class _MapMember:
 class _LaneEdge(_MapMember):
     """What lanes and lane connectors share; `Lane`/`LaneConnector` subclasses add the rest."""
 
-    def _init_edge(self, lane: schema.Lane, map_api: "PolarisMap", layer: SemanticMapLayer) -> None:
+    def _init_edge(self, lane: schema.Lane, map_api: AbstractMap, layer: SemanticMapLayer) -> None:
         self._lane = lane
         self._map = map_api
         self._layer = layer
@@ -174,7 +173,7 @@ class _LaneEdge(_MapMember):
 class PolarisLane(_LaneEdge, Lane):
     """A lane (not inside an intersection)."""
 
-    def __init__(self, lane: schema.Lane, map_api: "PolarisMap"):
+    def __init__(self, lane: schema.Lane, map_api: AbstractMap):
         Lane.__init__(self, lane.id)
         self._init_edge(lane, map_api, SemanticMapLayer.LANE)
 
@@ -195,7 +194,7 @@ class PolarisLane(_LaneEdge, Lane):
 class PolarisLaneConnector(_LaneEdge, LaneConnector):
     """A lane connector through an intersection."""
 
-    def __init__(self, lane: schema.Lane, map_api: "PolarisMap", turns: TurnSettings = DEFAULT_TURN_SETTINGS):
+    def __init__(self, lane: schema.Lane, map_api: AbstractMap, turns: TurnSettings = DEFAULT_TURN_SETTINGS):
         LaneConnector.__init__(self, lane.id)
         self._init_edge(lane, map_api, SemanticMapLayer.LANE_CONNECTOR)
         self._turns = turns
@@ -215,7 +214,7 @@ class PolarisLaneConnector(_LaneEdge, LaneConnector):
 class PolarisRoadBlock(_MapMember, RoadBlockGraphEdgeMapObject):
     """A roadblock: side-by-side lanes driven in one direction."""
 
-    def __init__(self, block: schema.RoadBlock, map_api: "PolarisMap"):
+    def __init__(self, block: schema.RoadBlock, map_api: AbstractMap):
         super().__init__(block.id)
         self._block = block
         self._map = map_api
@@ -279,7 +278,7 @@ class PolarisRoadBlockConnector(PolarisRoadBlock):
 class PolarisPolygon(_MapMember, PolygonMapObject):
     """A plain polygon layer object: crosswalk, car park, walkway, pick-up/drop-off, drivable area."""
 
-    def __init__(self, area: schema.PolygonArea, map_api: "PolarisMap", layer: SemanticMapLayer):
+    def __init__(self, area: schema.PolygonArea, map_api: AbstractMap, layer: SemanticMapLayer):
         super().__init__(area.id)
         self._area = area
         self._map = map_api
@@ -298,7 +297,7 @@ class PolarisPolygon(_MapMember, PolygonMapObject):
 class PolarisStopLine(_MapMember, StopLine):
     """A stop line; TRAFFIC_LIGHT when a governed lane is light-controlled, else UNKNOWN."""
 
-    def __init__(self, area: schema.PolygonArea, map_api: "PolarisMap", line_type: StopLineType):
+    def __init__(self, area: schema.PolygonArea, map_api: AbstractMap, line_type: StopLineType):
         StopLine.__init__(self, area.id, line_type)
         self._area = area
         self._map = map_api
@@ -332,7 +331,7 @@ class PolarisStopLine(_MapMember, StopLine):
 class PolarisIntersection(_MapMember, Intersection):
     """An intersection polygon with the roadblock connectors inside it (TRAFFIC_LIGHT when signaled)."""
 
-    def __init__(self, area: schema.PolygonArea, map_api: "PolarisMap", signaled: bool):
+    def __init__(self, area: schema.PolygonArea, map_api: AbstractMap, signaled: bool):
         Intersection.__init__(self, area.id, IntersectionType.TRAFFIC_LIGHT if signaled else IntersectionType.DEFAULT)
         self._area = area
         self._map = map_api

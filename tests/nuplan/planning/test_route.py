@@ -7,7 +7,7 @@ from typing import Dict, List
 import numpy as np
 
 from polaris_planner.contract import MapElementType
-from polaris_planner.features.snapshot import MapElement
+from polaris_planner.features.map_element import MapElement
 from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.route import (
     RouteRepairConfig,
     current_roadblock,

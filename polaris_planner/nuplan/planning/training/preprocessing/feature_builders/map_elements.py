@@ -17,7 +17,7 @@ from nuplan.common.maps.abstract_map import AbstractMap
 from nuplan.common.maps.maps_datatypes import SemanticMapLayer
 
 from polaris_planner.contract import MapElementType
-from polaris_planner.features.snapshot import MapElement, SnapshotError
+from polaris_planner.features.map_element import MapElement, SnapshotError
 
 logger = logging.getLogger(__name__)
 

@@ -22,7 +22,7 @@ from typing import Dict, Iterable, List, Optional, Protocol, Sequence, Set, Tupl
 import numpy as np
 
 from polaris_planner.contract import MapElementType
-from polaris_planner.features.snapshot import MapElement
+from polaris_planner.features.map_element import MapElement
 from polaris_planner.geometry.polar import wrap_angle
 
 logger = logging.getLogger(__name__)

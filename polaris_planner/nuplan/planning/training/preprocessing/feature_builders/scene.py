@@ -24,7 +24,8 @@ from nuplan.planning.simulation.planner.abstract_planner import PlannerInitializ
 from polaris_planner.features.agents import right_window
 from polaris_planner.features.config import FeatureConfig
 from polaris_planner.features.map_window import MapWindow
-from polaris_planner.features.snapshot import Futures, MapElement, SceneSnapshot, SnapshotMap
+from polaris_planner.features.map_element import MapElement
+from polaris_planner.features.snapshot import Futures, SceneSnapshot, SnapshotMap
 from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.history_grid import (
     TimeGrid,
     agent_histories,
