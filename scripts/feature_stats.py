@@ -29,8 +29,9 @@ from polaris_planner.checkpoints import DEFAULT_CHECKPOINT, load_checkpoint  # n
 from polaris_planner.evaluation.feature_stats import map_source_stats, sample_stats  # noqa: E402
 from polaris_planner.evaluation.frames import scenario_files  # noqa: E402
 from polaris_planner.features import FeatureConfig, build_sample, snapshot_from_scenario  # noqa: E402
-from polaris_planner.scene.schema import DT, Scenario  # noqa: E402
+from polaris_planner.scene.schema import Scenario  # noqa: E402
 from polaris_planner.scene.storage import load_scenario  # noqa: E402
+from polaris_planner.time_sampling import DT  # noqa: E402
 from polaris_planner.worlds import generate_scenarios  # noqa: E402
 from polaris_planner.worlds.presets import PRESET_NAMES, world_preset  # noqa: E402
 

@@ -23,6 +23,7 @@ from polaris_planner.av2.polylines import crosswalk_outlines, lane_centerlines
 from polaris_planner.av2.reader import Av2Scenario, TrackCategory
 from polaris_planner.contract import AgentType, MapElementType, PolarisSample, empty_sample
 from polaris_planner.geometry.polar import heading_to_local, rotate_vectors, to_local_frame
+from polaris_planner.time_sampling import AV2_FUTURE, AV2_HISTORY
 
 # AV2 object types (data schema) onto the contract's four actor types. Buses drive like vehicles;
 # motorcyclists share the cyclists' two-wheeler dynamics; static, background, construction and
@@ -60,9 +61,9 @@ class Av2FeatureConfig:
     checkpoints only). `published()` sets both.
     """
 
-    current_step: int = 49
-    history_steps: int = 50
-    future_steps: int = 60
+    current_step: int = AV2_HISTORY.num_steps - 1  # 49
+    history_steps: int = AV2_HISTORY.num_steps
+    future_steps: int = AV2_FUTURE.num_steps
     radius_m: float = 150.0
     lane_points: int = 20
     map_typing: MapTyping = "element"

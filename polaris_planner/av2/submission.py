@@ -20,7 +20,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-PREDICTION_STEPS = 60  # AV2_SCENARIO_PRED_TIMESTEPS
+from polaris_planner.time_sampling import AV2_FUTURE
+
+PREDICTION_STEPS = AV2_FUTURE.num_steps  # AV2_SCENARIO_PRED_TIMESTEPS (60)
 COLUMNS = ("scenario_id", "track_id", "probability", "predicted_trajectory_x", "predicted_trajectory_y")
 _SCHEMA = pa.schema([
     ("scenario_id", pa.string()),

@@ -16,6 +16,7 @@ from polaris_planner.contract import MapElementType, PolarisSample
 from polaris_planner.features.map_element import MapElement
 from polaris_planner.features.snapshot import SceneSnapshot, SnapshotMap
 from polaris_planner.geometry.polar import pose_to_local, wrap_angle
+from polaris_planner.time_sampling import DT
 
 Trajectory = Tuple[np.ndarray, np.ndarray]  # (F, 2) ego-frame positions, (F,) ego-frame headings
 
@@ -36,7 +37,7 @@ def current_ego_velocity(sample: PolarisSample, dt: float) -> np.ndarray:
     return np.zeros(2)
 
 
-def constant_velocity(sample: PolarisSample, dt: float = 0.1) -> Trajectory:
+def constant_velocity(sample: PolarisSample, dt: float = DT) -> Trajectory:
     """The ego keeps its current velocity vector and heading (the ego sits at the origin, heading 0)."""
     num_steps = sample.target_xy.shape[1]
     velocity = current_ego_velocity(sample, dt)
@@ -182,7 +183,7 @@ def lane_following(
     ego_pose: np.ndarray,
     speed: float,
     num_steps: int,
-    dt: float = 0.1,
+    dt: float = DT,
 ) -> Trajectory:
     """The ego keeps its current speed along the centerline of its route lane (global map and pose in,
     ego-frame future out). Off the route, the nearest lane of any roadblock is used; with no usable lane
@@ -202,7 +203,7 @@ def lane_following(
 
 
 def lane_following_from_snapshot(
-    snapshot: SceneSnapshot, num_steps: int, dt: float = 0.1, graph: Optional[LaneGraph] = None
+    snapshot: SceneSnapshot, num_steps: int, dt: float = DT, graph: Optional[LaneGraph] = None
 ) -> Trajectory:
     """`lane_following` at the snapshot's current ego state; pass `graph` to reuse one per map."""
     graph = graph or LaneGraph.from_snapshot_map(snapshot.map)

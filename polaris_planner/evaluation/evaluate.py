@@ -32,9 +32,9 @@ from polaris_planner.evaluation.metrics import (
     open_loop_errors,
     open_loop_scores,
 )
-from polaris_planner.geometry.paths import path_headings
 from polaris_planner.features.config import FeatureConfig
-from polaris_planner.scene.schema import DT
+from polaris_planner.geometry.paths import path_headings
+from polaris_planner.time_sampling import DT
 
 logger = logging.getLogger(__name__)
 

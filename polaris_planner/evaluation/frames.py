@@ -18,8 +18,9 @@ from polaris_planner.features.builder import build_sample
 from polaris_planner.features.config import FeatureConfig
 from polaris_planner.features.from_scenario import snapshot_from_scenario
 from polaris_planner.features.snapshot import SceneSnapshot
-from polaris_planner.scene.schema import DT, Scenario
+from polaris_planner.scene.schema import Scenario
 from polaris_planner.scene.storage import SCENARIO_SUFFIX, load_scenario
+from polaris_planner.time_sampling import DT
 
 logger = logging.getLogger(__name__)
 

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from polaris_planner.geometry.polar import wrap_angle
+from polaris_planner.time_sampling import DT
 
 
 def _np(x: np.ndarray | torch.Tensor, dtype=np.float64) -> np.ndarray:
@@ -146,7 +147,7 @@ class OpenLoopConfig:
 
     horizons_s: Tuple[float, ...] = (3.0, 5.0, 8.0)
     comparison_hz: float = 1.0
-    dt: float = 0.1  # spacing of the trajectories handed in (10 Hz, first point one dt ahead)
+    dt: float = DT  # spacing of the trajectories handed in (10 Hz, first point one dt ahead)
     max_l2_error_m: float = 8.0
     max_heading_error_rad: float = 0.8
     miss_thresholds_m: Tuple[float, ...] = (6.0, 8.0, 16.0)  # one per horizon

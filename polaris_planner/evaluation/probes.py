@@ -27,7 +27,7 @@ from polaris_planner.contract import PolarisSample, TrafficLightState
 from polaris_planner.evaluation.inference import predict_modes
 from polaris_planner.features.augment import drop_ego_history, perturb_ego
 from polaris_planner.model.inputs import standing_route_light
-from polaris_planner.scene.schema import DT
+from polaris_planner.time_sampling import DT
 
 STAGES = ("proposal", "refined")
 

@@ -20,10 +20,11 @@ import numpy as np
 import torch
 
 from polaris_planner.contract import AgentType, PolarisSample, TrafficLightState
-from polaris_planner.evaluation.probes import STAGES
 from polaris_planner.evaluation.inference import predict_modes
+from polaris_planner.evaluation.probes import STAGES
 from polaris_planner.features.augment import drop_ego_history
-from polaris_planner.scene.schema import DT, VehicleParameters
+from polaris_planner.scene.schema import VehicleParameters
+from polaris_planner.time_sampling import DT
 
 
 @dataclass(frozen=True)

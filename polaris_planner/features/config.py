@@ -11,13 +11,15 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Dict, Mapping
 
+from polaris_planner.time_sampling import FUTURE_STEPS, HISTORY_STEPS
+
 
 @dataclass(frozen=True)
 class FeatureConfig:
     """What `build_sample` extracts from a snapshot."""
 
-    history_steps: int = 20  # ours: 2 s at 10 Hz before the current step, so T = 21
-    future_steps: int = 80  # ours: 8 s at 10 Hz (nuPlan's planning horizon)
+    history_steps: int = HISTORY_STEPS  # ours: 2 s at 10 Hz before the current step, so T = 21
+    future_steps: int = FUTURE_STEPS  # 8 s at 10 Hz (nuPlan's planning horizon)
     max_agents: int = 32  # ours: nearest agents besides the ego, so A <= 33
     agent_radius: float = 100.0  # ours (m): agents farther than this from the ego are left out
     map_radius: float = 100.0  # ours (m): map elements whose polyline is farther than this are left out

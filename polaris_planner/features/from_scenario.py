@@ -16,6 +16,7 @@ from polaris_planner.features.agents import left_window, right_window
 from polaris_planner.features.map_element import MapElement, SnapshotError
 from polaris_planner.features.snapshot import AgentHistories, EgoHistory, Futures, SceneSnapshot, SnapshotMap
 from polaris_planner.scene.schema import LightStatus, MapData, Scenario, TrackType
+from polaris_planner.time_sampling import FUTURE_STEPS, HISTORY_STEPS
 
 TRACK_TO_AGENT_TYPE = {
     TrackType.VEHICLE: AgentType.VEHICLE,
@@ -63,8 +64,8 @@ def snapshot_map(map_data: MapData) -> SnapshotMap:
     return cached
 
 
-def snapshot_from_scenario(scenario: Scenario, index: int, history_steps: int = 20,
-                           future_steps: int = 80) -> SceneSnapshot:
+def snapshot_from_scenario(scenario: Scenario, index: int, history_steps: int = HISTORY_STEPS,
+                           future_steps: int = FUTURE_STEPS) -> SceneSnapshot:
     """The scene at step `index`: `history_steps` before it, and up to `future_steps` after it.
 
     Steps outside the log are padding (unobserved), so any index of the log is allowed.

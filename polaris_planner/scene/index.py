@@ -15,9 +15,9 @@ from typing import Dict, List, Optional, Union
 from tqdm import tqdm
 
 from polaris_planner.scene.errors import ScenarioFormatError
-from polaris_planner.scene.schema import DT
 from polaris_planner.scene.storage import SCENARIO_SUFFIX, read_header
 from polaris_planner.scene.validation import DEFAULT_LIMITS, ValidationLimits, is_simulatable
+from polaris_planner.time_sampling import DT
 
 logger = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """In-memory scenario model: the project's interchange point between worlds, files, the devkit and features.
 
-Everything is in GLOBAL coordinates (float64 metres, radians), 10 Hz. A simulatable log has at least
+Everything is in GLOBAL coordinates (float64 metres, radians), 10 Hz (`time_sampling`). A simulatable log has at least
 `HISTORY_STEPS` (2 s) before its first simulated step (`start_index`) and at least one step after it;
 a simulation runs min(its duration, what the log holds). Procedural logs hold the nuPlan window in
 full: `SIMULATION_STEPS` (15 s) to simulate and `FUTURE_STEPS` (8 s) of expert future after it.
@@ -15,11 +15,9 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
+from polaris_planner.time_sampling import FUTURE_STEPS, SIMULATION_STEPS
+
 FORMAT_VERSION = 1
-DT = 0.1
-HISTORY_STEPS = 20  # 2 s before start_index
-SIMULATION_STEPS = 150  # 15 s
-FUTURE_STEPS = 80  # 8 s after the last simulated step
 MIN_SIMULATED_STEPS = 1  # a simulatable log holds at least one step after start_index
 
 

@@ -16,9 +16,7 @@ import numpy as np
 
 from polaris_planner.scene.errors import ScenarioFormatError
 from polaris_planner.scene.schema import (
-    DT,
     FORMAT_VERSION,
-    HISTORY_STEPS,
     MIN_SIMULATED_STEPS,
     EgoTrack,
     Lane,
@@ -33,6 +31,7 @@ from polaris_planner.scene.schema import (
     TrafficLights,
     VehicleParameters,
 )
+from polaris_planner.time_sampling import DT, HISTORY_STEPS, STEP_US
 
 # The polygon layers of MapData, in file order; shared with the reader and writer.
 AREA_LAYERS: Tuple[str, ...] = (
@@ -55,7 +54,7 @@ class ValidationLimits:
 
     history_steps: int = HISTORY_STEPS
     simulated_steps: int = MIN_SIMULATED_STEPS
-    step_us: int = round(DT * 1e6)
+    step_us: int = STEP_US
     # Recorded 10 Hz logs jitter by a few milliseconds (nuPlan's lidar sweeps); 20 Hz or 5 Hz must fail.
     step_tolerance_us: int = 20_000
 

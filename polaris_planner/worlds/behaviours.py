@@ -13,7 +13,8 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from polaris_planner.scene.schema import DT, Scenario, TrackType
+from polaris_planner.scene.schema import Scenario, TrackType
+from polaris_planner.time_sampling import DT
 from polaris_planner.worlds.config import BehaviourThresholds, WorldConfig
 from polaris_planner.worlds.geometry import to_frame
 

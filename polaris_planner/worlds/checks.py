@@ -16,7 +16,8 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from polaris_planner.scene.schema import DT, FUTURE_STEPS, HISTORY_STEPS, SIMULATION_STEPS, LightStatus, Scenario
+from polaris_planner.scene.schema import LightStatus, Scenario
+from polaris_planner.time_sampling import DT, FUTURE_STEPS, HISTORY_STEPS, SIMULATION_STEPS
 from polaris_planner.worlds.config import ComfortBounds, WorldConfig
 from polaris_planner.worlds.geometry import box_corners, boxes_overlap
 

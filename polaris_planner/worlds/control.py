@@ -15,7 +15,7 @@ from typing import Sequence
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from polaris_planner.scene.schema import DT
+from polaris_planner.time_sampling import DT
 from polaris_planner.worlds.agents import VehicleAgent
 from polaris_planner.worlds.config import DriverParams
 from polaris_planner.worlds.paths import PATH_SPACING, Path

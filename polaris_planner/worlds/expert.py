@@ -19,7 +19,8 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 import shapely
 
-from polaris_planner.scene.schema import DT, FUTURE_STEPS, Scenario, TrackType
+from polaris_planner.scene.schema import Scenario, TrackType
+from polaris_planner.time_sampling import DT, FUTURE_STEPS
 from polaris_planner.worlds.agents import Cast, VehicleAgent
 from polaris_planner.worlds.config import WorldConfig
 from polaris_planner.worlds.geometry import atan2, catmull_rom, wrap_angle

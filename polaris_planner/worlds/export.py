@@ -14,8 +14,8 @@ from typing import List
 
 import numpy as np
 
+from polaris_planner.scene.kinematics import rotate
 from polaris_planner.scene.schema import (
-    DT,
     EgoTrack,
     Scenario,
     ScenarioMetadata,
@@ -23,9 +23,9 @@ from polaris_planner.scene.schema import (
     Tracks,
     TrafficLights,
 )
+from polaris_planner.time_sampling import DT, STEP_US
 from polaris_planner.worlds.agents import Cast
 from polaris_planner.worlds.config import PerceptionConfig, WorldConfig
-from polaris_planner.scene.kinematics import rotate
 from polaris_planner.worlds.geometry import wrap_angle
 from polaris_planner.worlds.simulation import SimulationLog
 from polaris_planner.worlds.topologies import Topology
@@ -83,7 +83,7 @@ def export_scenario(
     goal = np.array([*transform.points(mission_goal_local[:2]), float(transform.headings(mission_goal_local[2]))])
     return Scenario(
         metadata=metadata,
-        timestamps_us=BASE_TIMESTAMP_US + np.arange(steps, dtype=np.int64) * int(round(DT * 1e6)),
+        timestamps_us=BASE_TIMESTAMP_US + np.arange(steps, dtype=np.int64) * STEP_US,
         start_index=start_index,
         ego=ego,
         tracks=tracks,

@@ -15,7 +15,8 @@ from typing import Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from polaris_planner.scene.schema import FUTURE_STEPS, HISTORY_STEPS, SIMULATION_STEPS, Scenario, ScenarioMetadata
+from polaris_planner.scene.schema import Scenario, ScenarioMetadata
+from polaris_planner.time_sampling import FUTURE_STEPS, HISTORY_STEPS, SIMULATION_STEPS
 from polaris_planner.worlds.behaviours import behaviour_problems
 from polaris_planner.worlds.checks import check_scenario
 from polaris_planner.worlds.config import WorldConfig

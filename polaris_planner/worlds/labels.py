@@ -17,7 +17,8 @@ import hashlib
 
 import numpy as np
 
-from polaris_planner.scene.schema import DT, HISTORY_STEPS, EgoTrack, Scenario, Tracks, TrafficLights
+from polaris_planner.scene.schema import EgoTrack, Scenario, Tracks, TrafficLights
+from polaris_planner.time_sampling import DT, HISTORY_STEPS
 from polaris_planner.worlds.expert import WorldExpert
 
 

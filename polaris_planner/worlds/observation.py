@@ -18,7 +18,8 @@ import shapely
 from shapely.geometry import LineString, Polygon
 
 from polaris_planner.scene.polylines import arc_length
-from polaris_planner.scene.schema import DT, Lane, LightStatus, Scenario, TrackType, Tracks
+from polaris_planner.scene.schema import Lane, LightStatus, Scenario, TrackType, Tracks
+from polaris_planner.time_sampling import DT
 from polaris_planner.worlds.config import RealismConfig, WorldConfig
 from polaris_planner.worlds.export import observe_tracks
 from polaris_planner.worlds.geometry import box_corners, boxes_overlap, polygon_ring, resample, tangents

@@ -10,7 +10,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from polaris_planner.scene.schema import DT
+from polaris_planner.time_sampling import DT
 from polaris_planner.worlds.agents import Pedestrian
 
 MayCross = Callable[[Pedestrian, float], bool]  # (pedestrian, seconds its crossing takes) -> allowed

@@ -20,7 +20,8 @@ from typing import Dict, List, Optional, Sequence, Set, Tuple
 import numpy as np
 from shapely.geometry import Polygon
 
-from polaris_planner.scene.schema import DT, LightStatus
+from polaris_planner.scene.schema import LightStatus
+from polaris_planner.time_sampling import DT
 from polaris_planner.worlds.agents import Cast, VehicleAgent
 from polaris_planner.worlds.config import WorldConfig
 from polaris_planner.worlds.control import Drivers, command, safe_speed, speed_profile

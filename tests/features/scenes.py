@@ -15,7 +15,6 @@ from typing import List, Tuple
 import numpy as np
 
 from polaris_planner.scene.schema import (
-    DT,
     EgoTrack,
     Lane,
     LightStatus,
@@ -28,6 +27,7 @@ from polaris_planner.scene.schema import (
     Tracks,
     TrafficLights,
 )
+from polaris_planner.time_sampling import DT, STEP_US
 
 LANE_WIDTH = 3.5
 CENTRE_HALF_SIZE = 15.0  # m from the intersection centre to where the arms' lanes end
@@ -173,7 +173,7 @@ def intersection_scenario(num_vehicles: int = 60, num_pedestrians: int = 12, num
     lights = TrafficLights(connector_ids, np.tile(status, (num_steps, 1)))
     return Scenario(
         metadata=ScenarioMetadata(f"{seed:016x}", "near_multiple_vehicles", "hand_log", map_data.name, seed),
-        timestamps_us=(np.arange(num_steps) * DT * 1e6).astype(np.int64),
+        timestamps_us=np.arange(num_steps, dtype=np.int64) * STEP_US,
         start_index=20,
         ego=ego,
         tracks=tracks,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from polaris_planner.scene.schema import DT, FUTURE_STEPS
+from polaris_planner.time_sampling import DT, FUTURE_STEPS
 from polaris_planner.worlds import WorldConfig
 from polaris_planner.worlds.expert import WorldExpert
 

@@ -10,7 +10,7 @@ import pytest
 from polaris_planner.features.cache import SamplingConfig
 from polaris_planner.features.config import FeatureConfig
 from polaris_planner.scene import load_scenario, save_scenario
-from polaris_planner.scene.schema import HISTORY_STEPS
+from polaris_planner.time_sampling import HISTORY_STEPS
 from polaris_planner.worlds.expert import WorldExpert
 from polaris_planner.worlds.labels import labelled_scenario
 

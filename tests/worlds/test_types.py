@@ -9,7 +9,8 @@ import pytest
 import shapely
 from shapely.geometry import Polygon
 
-from polaris_planner.scene.schema import FUTURE_STEPS, HISTORY_STEPS, SIMULATION_STEPS, TrackType
+from polaris_planner.scene.schema import TrackType
+from polaris_planner.time_sampling import FUTURE_STEPS, HISTORY_STEPS, SIMULATION_STEPS
 from polaris_planner.worlds import SCENARIO_TYPES, behaviour_problems, supported_types
 
 from tests.worlds.conftest import SEEDS, unfiltered

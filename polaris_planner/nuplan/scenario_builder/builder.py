@@ -48,7 +48,8 @@ from polaris_planner.nuplan.scenario_builder.source import (
     remember_scenario,
 )
 from polaris_planner.scene import ScenarioInfo, list_scenarios
-from polaris_planner.scene.schema import DT, Scenario
+from polaris_planner.scene.schema import Scenario
+from polaris_planner.time_sampling import DT, US_PER_S
 
 logger = logging.getLogger(__name__)
 
@@ -70,7 +71,7 @@ def _generate(recipes: List[GeneratedScenario]) -> List[Tuple[GeneratedScenario,
 
 def _file_header(info: ScenarioInfo) -> ScenarioHeader:
     """Header of a file; iteration 0's time is the nominal one (the index does not read timestamps)."""
-    start_us = info.start_timestamp_us + round(info.start_index * DT * 1e6)
+    start_us = info.start_timestamp_us + round(info.start_index * DT * US_PER_S)
     return ScenarioHeader(info.token, info.scenario_type, info.log_name, info.map_name, start_us)
 
 

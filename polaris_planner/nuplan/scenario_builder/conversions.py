@@ -29,6 +29,7 @@ from nuplan.planning.simulation.trajectory.trajectory_sampling import Trajectory
 
 from polaris_planner.scene import schema
 from polaris_planner.scene.kinematics import derivative
+from polaris_planner.time_sampling import US_PER_S
 
 TRACK_TYPES: Dict[int, TrackedObjectType] = {
     int(schema.TrackType.VEHICLE): TrackedObjectType.VEHICLE,
@@ -132,7 +133,7 @@ class LogTables:
     def _future(self, track: int, index: int, sampling: TrajectorySampling) -> List[Optional[Waypoint]]:
         """Observed waypoints from `index` to horizon + one interval later, resampled like the devkit does."""
         stamps = self.scenario.timestamps_us
-        end_us = stamps[index] + int(1e6 * (sampling.time_horizon + sampling.interval_length))
+        end_us = stamps[index] + int(US_PER_S * (sampling.time_horizon + sampling.interval_length))
         steps = [k for k in range(index, len(stamps)) if stamps[k] <= end_us and self.scenario.tracks.valid[track, k]]
         waypoints = [Waypoint(TimePoint(int(stamps[k])), self._box(track, k), self._velocity(track, k)) for k in steps]
         if len(waypoints) == 1:

@@ -27,6 +27,7 @@ from nuplan.planning.scenario_builder.nuplan_db.nuplan_scenario_filter_utils imp
 from nuplan.planning.scenario_builder.scenario_filter import ScenarioFilter
 
 from polaris_planner.nuplan.scenario_builder.scenario import PolarisScenario, ScenarioHeader
+from polaris_planner.time_sampling import US_PER_S
 
 logger = logging.getLogger(__name__)
 
@@ -110,7 +111,7 @@ def space_by_timestamp(scenario_dict: ScenarioDict, threshold_s: float) -> Scena
                 start_us = scenario.header.start_timestamp_us
                 if next_allowed_us is None or start_us >= next_allowed_us:
                     kept_ids.add(id(scenario))
-                    next_allowed_us = start_us + threshold_s * 1e6
+                    next_allowed_us = start_us + threshold_s * US_PER_S
         result[scenario_type] = [scenario for scenario in scenarios if id(scenario) in kept_ids]
     return result
 

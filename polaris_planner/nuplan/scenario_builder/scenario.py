@@ -33,7 +33,8 @@ from polaris_planner.nuplan.map.factory import map_key, register_map_source
 from polaris_planner.nuplan.map.map_api import map_from_source
 from polaris_planner.nuplan.scenario_builder.conversions import LogTables, to_vehicle_parameters
 from polaris_planner.nuplan.scenario_builder.source import CACHE_SIZE, ScenarioSource, cached_scenario
-from polaris_planner.scene.schema import DT, Scenario
+from polaris_planner.scene.schema import Scenario
+from polaris_planner.time_sampling import DT, US_PER_S
 
 DEFAULT_SCENARIO_DURATION = 15.0  # [s] the devkit's default scenario duration
 # [s] log kept after the last simulated step: the devkit's log_future_planner samples the expert every
@@ -255,8 +256,8 @@ class PolarisScenario(AbstractScenario):
     ) -> DetectionsTracks:
         anchor = self.log_index(iteration)
         stamps = self.scenario_data.timestamps_us
-        start_us = int(stamps[anchor] - 1e6 * past_time_horizon)
-        end_us = int(stamps[anchor] + 1e6 * future_time_horizon)
+        start_us = int(stamps[anchor] - US_PER_S * past_time_horizon)
+        end_us = int(stamps[anchor] + US_PER_S * future_time_horizon)
         rows = np.flatnonzero((stamps >= start_us) & (stamps <= end_us))
         tokens = set(filter_track_tokens) if filter_track_tokens is not None else None
         return DetectionsTracks(self._tables.objects_in_window(rows.tolist(), tokens, future_trajectory_sampling))

@@ -15,13 +15,14 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from polaris_planner.geometry.paths import PathHeadingConfig, path_headings
+from polaris_planner.time_sampling import DT
 
 
 @dataclass(frozen=True)
 class ConversionConfig:
     """Trajectory conversion settings; values are ours unless noted."""
 
-    step_s: float = 0.1  # the network's step (nuPlan's planning rate)
+    step_s: float = DT  # the network's step (nuPlan's planning rate)
     standstill_distance: float = 0.3  # m travelled over the whole plan below which it is a stop
     headings: PathHeadingConfig = field(default_factory=lambda: PathHeadingConfig(min_span_m=0.1))
     min_speed_for_curvature: float = 0.5  # m/s; slower than this the steering angle is held at 0

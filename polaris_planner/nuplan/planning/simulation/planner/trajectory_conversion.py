@@ -33,11 +33,10 @@ from polaris_planner.nuplan.planning.simulation.planner.plan_kinematics import (
     plan_to_local,
     state_profile,
 )
+from polaris_planner.time_sampling import US_PER_S
 
 __all__ = ["ConversionConfig", "NonFiniteTrajectoryError", "local_plan_states", "plan_to_states", "stopped_states",
            "stopping_states"]
-
-US_PER_S = 1_000_000
 
 
 def plan_to_states(xy: np.ndarray, current: EgoState, config: ConversionConfig = ConversionConfig()) -> List[EgoState]:

@@ -26,7 +26,7 @@ from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion im
     plan_to_states,
     stopping_states,
 )
-from polaris_planner.scene.schema import FUTURE_STEPS
+from polaris_planner.time_sampling import FUTURE_STEPS
 from polaris_planner.worlds.expert import WorldExpert
 
 logger = logging.getLogger(__name__)

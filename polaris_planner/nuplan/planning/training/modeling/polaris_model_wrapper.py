@@ -17,8 +17,8 @@ from nuplan.planning.training.modeling.torch_module_wrapper import TorchModuleWr
 from nuplan.planning.training.modeling.types import FeaturesType, TargetsType
 from nuplan.planning.training.preprocessing.features.trajectory import Trajectory
 
-from polaris_planner.geometry.paths import path_headings
 from polaris_planner.features.config import FeatureConfig
+from polaris_planner.geometry.paths import path_headings
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.polaris import Polaris
 from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.polaris_feature_builder import (
@@ -31,8 +31,7 @@ from polaris_planner.nuplan.planning.training.preprocessing.target_builders.ego_
     TARGET_NAME,
     EgoFutureTargetBuilder,
 )
-
-STEP_S = 0.1  # the network's step (nuPlan's planning rate)
+from polaris_planner.time_sampling import DT
 
 
 def build_configs(model: Optional[Dict[str, Any]] = None,
@@ -58,10 +57,10 @@ class PolarisModelWrapper(TorchModuleWrapper):
         model_config, feature_config = build_configs(model, features)
         steps = feature_config.future_steps
         super().__init__(
-            future_trajectory_sampling=TrajectorySampling(num_poses=steps, interval_length=STEP_S),
+            future_trajectory_sampling=TrajectorySampling(num_poses=steps, interval_length=DT),
             feature_builders=[PolarisFeatureBuilder(feature_config,
                                                     NuplanFeatureConfig(map_refresh_distance=map_refresh_distance))],
-            target_builders=[EgoFutureTargetBuilder(num_poses=steps, time_horizon=steps * STEP_S)],
+            target_builders=[EgoFutureTargetBuilder(num_poses=steps, time_horizon=steps * DT)],
         )
         self.model_config = model_config
         self.feature_config = feature_config

@@ -15,15 +15,14 @@ import numpy as np
 
 from polaris_planner.contract import AgentType
 from polaris_planner.features.snapshot import AgentHistories
-
-US_PER_S = 1_000_000
+from polaris_planner.time_sampling import DT, US_PER_S
 
 
 @dataclass(frozen=True)
 class TimeGrid:
     """The 10 Hz grid histories are placed on."""
 
-    interval_s: float = 0.1  # the network's step (nuPlan's planning rate)
+    interval_s: float = DT  # the network's step (nuPlan's planning rate)
     tolerance_fraction: float = 0.25  # a state counts for a slot within this fraction of a step (ours)
 
 

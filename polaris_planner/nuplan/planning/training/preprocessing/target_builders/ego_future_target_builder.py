@@ -16,6 +16,7 @@ from nuplan.planning.training.preprocessing.features.trajectory import Trajector
 from nuplan.planning.training.preprocessing.target_builders.abstract_target_builder import AbstractTargetBuilder
 
 from polaris_planner.geometry.polar import pose_to_local
+from polaris_planner.time_sampling import FUTURE
 
 TARGET_NAME = "trajectory"  # the key the devkit's ML planner and callbacks read
 
@@ -23,7 +24,7 @@ TARGET_NAME = "trajectory"  # the key the devkit's ML planner and callbacks read
 class EgoFutureTargetBuilder(AbstractTargetBuilder):
     """`scenario` -> Trajectory (num_poses, 3) of x, y, heading relative to the current rear axle."""
 
-    def __init__(self, num_poses: int = 80, time_horizon: float = 8.0) -> None:
+    def __init__(self, num_poses: int = FUTURE.num_steps, time_horizon: float = FUTURE.horizon_s) -> None:
         if num_poses < 1 or not time_horizon > 0:
             raise ValueError(f"need num_poses >= 1 and time_horizon > 0, got {num_poses}, {time_horizon}")
         self.num_poses = int(num_poses)
