@@ -18,13 +18,11 @@ from typing import Dict, List, Optional
 import pytorch_lightning as pl
 
 from polaris_planner.av2.dataset import Av2DataModule, LoaderConfig
-from polaris_planner.checkpoints import export_checkpoint
 from polaris_planner.model.config import PolarisConfig
-from polaris_planner.training.callbacks import ThroughputMonitor
-from polaris_planner.training.head_health import HeadActivityMonitor
 from polaris_planner.training.lightning_module import PolarisLightningModule
+from polaris_planner.training.lightning_trainer import build_trainer, save_and_export
 from polaris_planner.training.optim import OptimConfig
-from polaris_planner.training.train import CHECKPOINT_DIR, EXPORTED_CHECKPOINT, LAST_CHECKPOINT, resolve_resume
+from polaris_planner.training.train import resolve_resume
 
 logger = logging.getLogger(__name__)
 
@@ -75,7 +73,7 @@ class Av2TrainConfig:
 class Av2TrainResult:
     best_checkpoint: Optional[Path]
     last_checkpoint: Path
-    exported: Path
+    exported: Optional[Path]  # None on the processes of a multi-device run but the first
     samples_per_second: float
     wall_seconds: float
     metrics: Dict[str, float]
@@ -98,29 +96,19 @@ def train(config: Av2TrainConfig) -> Av2TrainResult:
         metadata = {"trained_on": TRAINED_ON, "train_cache": str(config.train_cache),
                     "created": time.strftime("%Y-%m-%d %H:%M:%S")}
         module = PolarisLightningModule(config.model, data.feature_config, optim, metadata=metadata)
-    checkpoint_dir = config.out_dir / CHECKPOINT_DIR
-    best = pl.callbacks.ModelCheckpoint(
-        dirpath=checkpoint_dir, filename="best-epoch{epoch:03d}", monitor=BEST_METRIC if data.val_dataset else None,
-        mode="min", save_top_k=1, save_last=True, auto_insert_metric_name=False,
-    )
-    throughput, heads = ThroughputMonitor(), HeadActivityMonitor()
-    callbacks: List[pl.Callback] = [best, throughput, heads, pl.callbacks.LearningRateMonitor(logging_interval="step")]
-    trainer = pl.Trainer(
+    run = build_trainer(config.out_dir, BEST_METRIC if data.val_dataset else None, dict(
         accelerator=config.accelerator, devices=config.devices, num_nodes=config.num_nodes, strategy=config.strategy,
         precision=config.precision, max_epochs=config.epochs, max_steps=config.max_steps,
-        logger=[pl.loggers.CSVLogger(config.out_dir, name="csv")], callbacks=callbacks,
-        enable_progress_bar=config.progress, enable_model_summary=config.progress, default_root_dir=config.out_dir,
+        enable_progress_bar=config.progress, enable_model_summary=config.progress,
         log_every_n_steps=min(50, steps_per_epoch), num_sanity_val_steps=0,
         limit_val_batches=1.0 if data.val_dataset else 0,
-    )
+    ), tensorboard=False)
+    trainer = run.trainer
     logger.info("training on %d AV2 samples (%d steps per epoch per device, %d device(s))",
                 len(data.train_dataset), steps_per_epoch, config.world_size)
     trainer.fit(module, datamodule=data, ckpt_path=str(resume) if resume else None)
-    last = checkpoint_dir / LAST_CHECKPOINT
-    trainer.save_checkpoint(last)
-    best_path = Path(best.best_model_path) if best.best_model_path else None
-    exported = export_checkpoint(best_path or last, config.out_dir / EXPORTED_CHECKPOINT, half_precision=False)
+    saved = save_and_export(run)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
-    return Av2TrainResult(best_path, last, exported, throughput.total.samples_per_second,
-                          time.perf_counter() - started, metrics, heads.dead_heads)
+    return Av2TrainResult(saved.best, saved.last, saved.exported, run.throughput.total.samples_per_second,
+                          time.perf_counter() - started, metrics, run.heads.dead_heads)
 

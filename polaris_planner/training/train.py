@@ -20,29 +20,20 @@ import pytorch_lightning as pl
 import torch
 from torch.utils.data import DataLoader, Subset
 
-from polaris_planner.checkpoints import (
-    DEFAULT_TRAINING_DATA_NOTE,
-    CheckpointError,
-    PolarisCheckpoint,
-    export_checkpoint,
-    load_checkpoint,
-)
+from polaris_planner.checkpoints import DEFAULT_TRAINING_DATA_NOTE, CheckpointError, PolarisCheckpoint, load_checkpoint
 from polaris_planner.contract import collate
 from polaris_planner.evaluation.frames import scenario_files, split_by_scenario
 from polaris_planner.features.cache import CachedSampleDataset, SamplingConfig, build_cache
 from polaris_planner.features.config import AugmentationConfig, FeatureConfig
 from polaris_planner.model.config import GROWABLE_FIELDS, TRAINING_FIELDS, PolarisConfig
 from polaris_planner.model.polaris import Polaris
-from polaris_planner.training.callbacks import Throughput, ThroughputMonitor
-from polaris_planner.training.head_health import HeadActivityMonitor
+from polaris_planner.training.callbacks import Throughput
 from polaris_planner.training.lightning_module import PolarisLightningModule
+from polaris_planner.training.lightning_trainer import CHECKPOINT_DIR, LAST_CHECKPOINT, build_trainer, save_and_export
 from polaris_planner.training.optim import OptimConfig
 
 logger = logging.getLogger(__name__)
 
-CHECKPOINT_DIR = "checkpoints"
-LAST_CHECKPOINT = "last.ckpt"
-EXPORTED_CHECKPOINT = "polaris.pt"
 BEST_METRIC = "val/minFDE1"
 
 
@@ -250,40 +241,28 @@ def train(config: TrainRunConfig) -> TrainResult:
         total = sum(p.numel() for p in module.model.parameters())
         logger.info("training only %s (%d of %d parameters); the rest of the network is frozen",
                     ", ".join(module.optim_config.trainable), trained, total)
-    checkpoint_dir = config.out_dir / CHECKPOINT_DIR
-    best = pl.callbacks.ModelCheckpoint(
-        dirpath=checkpoint_dir, filename="best-epoch{epoch:03d}", monitor=BEST_METRIC if val_loader else None,
-        mode="min", save_top_k=1, save_last=True, auto_insert_metric_name=False,
-    )
-    throughput, heads = ThroughputMonitor(), HeadActivityMonitor()
-    callbacks: List[pl.Callback] = [best, throughput, heads, pl.callbacks.LearningRateMonitor(logging_interval="step")]
-    if config.progress:
-        callbacks.append(pl.callbacks.TQDMProgressBar(refresh_rate=1))
     # Training runs the schedule's steps, not a count of epochs: a session stopped by max_time or max_steps in
     # the middle of an epoch resumes with the remaining steps (on a fresh shuffle) instead of ending there.
     schedule_steps = module.optim_config.total_steps
-    trainer = pl.Trainer(
+    run = build_trainer(config.out_dir, BEST_METRIC if val_loader else None, dict(
         accelerator="auto", devices=1, max_epochs=-1,
         max_steps=min(config.max_steps, schedule_steps) if config.max_steps > 0 else schedule_steps,
         max_time={"seconds": config.max_time_s} if config.max_time_s else None,
-        logger=[pl.loggers.CSVLogger(config.out_dir, name="csv"), pl.loggers.TensorBoardLogger(config.out_dir, name="tensorboard")],
-        callbacks=callbacks, enable_progress_bar=config.progress, default_root_dir=config.out_dir,
-        log_every_n_steps=min(50, steps_per_epoch), num_sanity_val_steps=0, enable_model_summary=config.progress,
-        limit_val_batches=1.0 if val_loader else 0,
-    )
+        enable_progress_bar=config.progress, log_every_n_steps=min(50, steps_per_epoch), num_sanity_val_steps=0,
+        enable_model_summary=config.progress, limit_val_batches=1.0 if val_loader else 0,
+    ), progress_bar=config.progress)
+    trainer = run.trainer
     logger.info("training on %d samples (%d steps per epoch, batch %d), validating on %d", len(train_set),
                 steps_per_epoch, config.batch_size, len(val_set))
     trainer.fit(module, train_loader, val_loader, ckpt_path=str(config.resume) if config.resume else None)
-    last = checkpoint_dir / LAST_CHECKPOINT
-    trainer.save_checkpoint(last)  # max_time / max_steps may stop after ModelCheckpoint's last save
-    best_path = Path(best.best_model_path) if best.best_model_path else None
-    exported = export_checkpoint(best_path or last, config.out_dir / EXPORTED_CHECKPOINT, half_precision=config.export_half)
+    saved = save_and_export(run, half_precision=config.export_half)
     if val_loader is not None and BEST_METRIC not in trainer.callback_metrics:
         # stopped (max_time / max_steps) before any validation: report the weights it stopped with
         trainer.validate(module, val_loader, verbose=False)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
-    result = TrainResult(best_path, last, exported, throughput.total, time.perf_counter() - started, len(train_set),
-                         len(val_set), metrics, heads.dead_heads)
+    throughput = run.throughput.total
+    result = TrainResult(saved.best, saved.last, saved.exported, throughput, time.perf_counter() - started,
+                         len(train_set), len(val_set), metrics, run.heads.dead_heads)
     logger.info("trained %d samples in %.1f s of training batches: %.2f samples/s; exported %s",
-                throughput.total.samples, throughput.total.seconds, throughput.total.samples_per_second, exported)
+                throughput.samples, throughput.seconds, throughput.samples_per_second, saved.exported)
     return result

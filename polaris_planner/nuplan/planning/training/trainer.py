@@ -34,19 +34,21 @@ from nuplan.planning.script.builders.splitter_builder import build_splitter
 from nuplan.planning.training.preprocessing.feature_preprocessor import FeaturePreprocessor
 from nuplan.planning.utils.multithreading.worker_pool import WorkerPool
 
-from polaris_planner.checkpoints import DEFAULT_TRAINING_DATA_NOTE, export_checkpoint
+from polaris_planner.checkpoints import DEFAULT_TRAINING_DATA_NOTE
 from polaris_planner.nuplan.planning.training.data_loader.datamodule import PolarisDataModule
 from polaris_planner.nuplan.planning.training.modeling.lightning_adapter import DevkitPolarisModule
 from polaris_planner.nuplan.planning.training.modeling.polaris_model_wrapper import PolarisModelWrapper
-from polaris_planner.training.callbacks import ThroughputMonitor
-from polaris_planner.training.head_health import HeadActivityMonitor
+from polaris_planner.training.lightning_trainer import (
+    CHECKPOINT_DIR,
+    LAST_CHECKPOINT,
+    RunTrainer,
+    build_trainer,
+    save_and_export,
+)
 from polaris_planner.training.optim import OptimConfig
 
 logger = logging.getLogger(__name__)
 
-CHECKPOINT_DIR = "checkpoints"
-LAST_CHECKPOINT = "last.ckpt"
-EXPORTED_CHECKPOINT = "polaris.pt"
 # Trainer arguments of the devkit's default_lightning.yaml that Lightning 2 no longer accepts.
 REMOVED_TRAINER_ARGUMENTS = frozenset({
     "gpus", "amp_level", "auto_scale_batch_size", "auto_lr_find", "terminate_on_nan", "track_grad_norm",
@@ -60,13 +62,16 @@ class TrainingConfigError(ValueError):
 
 @dataclass
 class PolarisTrainingEngine:
-    """What `fit` needs, plus where the run keeps its checkpoints."""
+    """What `fit` needs: the trainer (and its checkpoint callbacks), the modules, where to resume from."""
 
-    trainer: pl.Trainer
+    run: RunTrainer
     model: DevkitPolarisModule
     datamodule: PolarisDataModule
-    checkpoint_dir: Path
     resume_from: Optional[Path]
+
+    @property
+    def trainer(self) -> pl.Trainer:
+        return self.run.trainer
 
 
 def trainer_arguments(cfg: DictConfig) -> Dict[str, Any]:
@@ -132,19 +137,9 @@ def latest_last_checkpoint(output_dir: Path) -> Optional[Path]:
     return max(candidates, key=lambda p: p.stat().st_mtime) if candidates else None
 
 
-def build_callbacks(cfg: DictConfig, checkpoint_dir: Path) -> List[pl.Callback]:
-    """Best/last checkpoints, throughput, dead output heads and learning rate, then any `callbacks.<name>` the user adds."""
-    checkpoint_cfg = cfg.lightning.trainer.checkpoint
-    callbacks: List[pl.Callback] = [
-        pl.callbacks.ModelCheckpoint(
-            dirpath=checkpoint_dir, filename="best-epoch{epoch:03d}", monitor=checkpoint_cfg.monitor,
-            mode=checkpoint_cfg.mode, save_top_k=checkpoint_cfg.save_top_k, save_last=True,
-            auto_insert_metric_name=False,
-        ),
-        ThroughputMonitor(),
-        HeadActivityMonitor(),
-        pl.callbacks.LearningRateMonitor(logging_interval="step"),
-    ]
+def extra_callbacks(cfg: DictConfig) -> List[pl.Callback]:
+    """Any `callbacks.<name>` the user adds, after the standard ones of `build_trainer`."""
+    callbacks: List[pl.Callback] = []
     for name, callback_cfg in (cfg.get("callbacks") or {}).items():
         callback = instantiate(callback_cfg)
         if not isinstance(callback, pl.Callback):
@@ -160,11 +155,10 @@ def build_training_engine(cfg: DictConfig, worker: WorkerPool) -> PolarisTrainin
         raise TrainingConfigError(f"+training=train_polaris trains model=polaris_model, got {type(wrapper).__name__}")
     datamodule, train_samples = build_datamodule(cfg, worker, wrapper)
     output_dir = Path(cfg.output_dir)
-    checkpoint_dir = output_dir / CHECKPOINT_DIR
-    loggers = [pl.loggers.TensorBoardLogger(save_dir=output_dir, name="tensorboard"),
-               pl.loggers.CSVLogger(save_dir=output_dir, name="csv")]
-    trainer = pl.Trainer(callbacks=build_callbacks(cfg, checkpoint_dir), logger=loggers,
-                         default_root_dir=output_dir, **trainer_arguments(cfg))
+    checkpoint_cfg = cfg.lightning.trainer.checkpoint
+    run = build_trainer(output_dir, checkpoint_cfg.monitor, trainer_arguments(cfg), mode=checkpoint_cfg.mode,
+                        save_top_k=checkpoint_cfg.save_top_k, extra_callbacks=extra_callbacks(cfg))
+    trainer = run.trainer
     settings = cfg.polaris_training
     if int(settings.warmup_epochs) > int(cfg.lightning.trainer.params.max_epochs):
         raise TrainingConfigError(f"polaris_training.warmup_epochs={settings.warmup_epochs} exceeds "
@@ -185,20 +179,15 @@ def build_training_engine(cfg: DictConfig, worker: WorkerPool) -> PolarisTrainin
                                   f"next to {output_dir}")
     logger.info("Polaris training: %d steps per epoch on %d process(es), lr %.2g, resume from %s", per_epoch,
                 trainer.world_size, optim.lr, resume)
-    return PolarisTrainingEngine(trainer, module, datamodule, checkpoint_dir, resume)
+    return PolarisTrainingEngine(run, module, datamodule, resume)
 
 
 def fit(engine: PolarisTrainingEngine, export_half: bool = False) -> Optional[Path]:
     """Train, then (on the main process) export the best checkpoint, or the last one, as polaris.pt."""
     engine.trainer.fit(engine.model, datamodule=engine.datamodule,
                        ckpt_path=str(engine.resume_from) if engine.resume_from else None)
-    last = engine.checkpoint_dir / LAST_CHECKPOINT
-    engine.trainer.save_checkpoint(last)  # every process takes part; max_time / max_steps may stop after the last save
-    if not engine.trainer.is_global_zero:
-        return None
-    best = engine.trainer.checkpoint_callback.best_model_path if engine.trainer.checkpoint_callback else ""
-    source = Path(best) if best else last
-    exported = export_checkpoint(source, engine.checkpoint_dir.parent / EXPORTED_CHECKPOINT, half_precision=export_half)
-    logger.info("exported %s (from %s): planner.polaris_planner.checkpoint_path=%s", exported.name, source.name,
-                exported)
-    return exported
+    saved = save_and_export(engine.run, half_precision=export_half)
+    if saved.exported is not None:
+        logger.info("exported %s (from %s): planner.polaris_planner.checkpoint_path=%s", saved.exported.name,
+                    (saved.best or saved.last).name, saved.exported)
+    return saved.exported
