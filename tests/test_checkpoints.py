@@ -112,7 +112,7 @@ def test_export_halves_a_training_checkpoint(tmp_path):
 def test_network_round_trip_and_mismatched_weights(tmp_path):
     from polaris_planner.contract import collate
     from polaris_planner.model.polaris import Polaris
-    from tests.training.synthetic import handful, tiny_checkpoint, tiny_model_config
+    from tests.synthetic import handful, tiny_checkpoint, tiny_model_config
 
     path = tiny_checkpoint(tmp_path / "tiny.pt")
     model, loaded = ck.load_model(path)

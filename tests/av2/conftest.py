@@ -8,7 +8,7 @@ import pytest
 
 from polaris_planner.av2.reader import Av2Scenario, read_scenario
 
-from tests.av2.synthetic import write_scenario
+from tests.synthetic import write_av2_scenario
 
 # The repository's parent holds shared/ (the steering checkout lays it beside the project).
 REAL_SCENARIO_DIR = (
@@ -31,7 +31,7 @@ def real_scenario(real_scenario_dir: Path) -> Av2Scenario:
 
 @pytest.fixture
 def synthetic_dir(tmp_path: Path) -> Path:
-    return write_scenario(tmp_path)
+    return write_av2_scenario(tmp_path)
 
 
 def tiny_model_config(**overrides):

@@ -10,14 +10,14 @@ from polaris_planner.av2.cache import Av2CacheError, preprocess, read_cache_inde
 from polaris_planner.av2.dataset import Av2Dataset, collate_with_meta
 from polaris_planner.av2.features import Av2FeatureConfig
 
-from tests.av2.synthetic import write_scenario
+from tests.synthetic import write_av2_scenario
 
 
 @pytest.fixture
 def raw(tmp_path: Path) -> Path:
     for name in ("a", "b"):
-        write_scenario(tmp_path / "raw", scenario_id=name)
-    broken = write_scenario(tmp_path / "raw", scenario_id="broken")
+        write_av2_scenario(tmp_path / "raw", scenario_id=name)
+    broken = write_av2_scenario(tmp_path / "raw", scenario_id="broken")
     (broken / "log_map_archive_broken.json").write_text("{")
     return tmp_path / "raw"
 

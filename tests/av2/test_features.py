@@ -20,7 +20,7 @@ from polaris_planner.av2.polylines import lane_centerlines, resample_polylines
 from polaris_planner.av2.reader import read_scenario
 from polaris_planner.contract import AgentType, MapElementType, collate
 
-from tests.av2.synthetic import write_scenario
+from tests.synthetic import write_av2_scenario
 
 
 @pytest.fixture
@@ -90,7 +90,7 @@ def test_map_points_and_keypoints(synthetic):
 
 
 def test_invariant_to_global_frame(tmp_path: Path, synthetic):
-    moved = read_scenario(write_scenario(tmp_path / "moved", offset=np.array([-3.0e5, 8.0e5]), rotation=-2.5))
+    moved = read_scenario(write_av2_scenario(tmp_path / "moved", offset=np.array([-3.0e5, 8.0e5]), rotation=-2.5))
     a, meta_a = build_sample(synthetic)
     b, meta_b = build_sample(moved)
     assert meta_a.track_ids == meta_b.track_ids

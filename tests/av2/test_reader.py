@@ -17,7 +17,7 @@ from polaris_planner.av2.reader import (
     scenario_files,
 )
 
-from tests.av2.synthetic import NUM_STEPS, SCENARIO_ID, scenario_records, to_global, write_scenario
+from tests.synthetic import AV2_SCENARIO_ID, AV2_STEPS, av2_scenario_records, av2_to_global, write_av2_scenario
 
 
 def test_real_scenario_contents(real_scenario):
@@ -36,14 +36,14 @@ def test_real_scenario_contents(real_scenario):
 
 def test_synthetic_round_trip(synthetic_dir: Path):
     scenario = read_scenario(synthetic_dir)
-    assert scenario.scenario_id == SCENARIO_ID
+    assert scenario.scenario_id == AV2_SCENARIO_ID
     assert scenario.focal_track_id == "F"
     assert scenario.tracks.track_ids == ["F", "S", "P", "STATIC", "FAR", "GONE", "OFF", "OFFS"]
     p = scenario.tracks.index("P")
     assert scenario.tracks.valid[p].sum() == 31 and scenario.tracks.valid[p, 30] and not scenario.tracks.valid[p, 29]
     assert scenario.tracks.object_types[scenario.tracks.index("OFFS")] == "bus"
     f = scenario.focal_index
-    np.testing.assert_allclose(scenario.tracks.position[f, 49], to_global(np.zeros((1, 2)))[0], atol=1e-9)
+    np.testing.assert_allclose(scenario.tracks.position[f, 49], av2_to_global(np.zeros((1, 2)))[0], atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(scenario.tracks.velocity[f, 0]), 10.0)
     assert [lane.id for lane in scenario.map.lane_segments] == [10, 20, 30, 40, 50]
     assert scenario.map.lane_segments[2].lane_type == "BIKE"
@@ -54,54 +54,54 @@ def test_synthetic_round_trip(synthetic_dir: Path):
 
 
 def test_find_scenarios(tmp_path: Path):
-    write_scenario(tmp_path / "val", scenario_id="b")
-    write_scenario(tmp_path / "val", scenario_id="a")
+    write_av2_scenario(tmp_path / "val", scenario_id="b")
+    write_av2_scenario(tmp_path / "val", scenario_id="a")
     assert [p.name for p in find_scenarios(tmp_path)] == ["a", "b"]
     with pytest.raises(Av2FormatError, match="not a directory"):
         find_scenarios(tmp_path / "missing")
 
 
 def test_missing_map_file(synthetic_dir: Path):
-    (synthetic_dir / f"log_map_archive_{SCENARIO_ID}.json").unlink()
+    (synthetic_dir / f"log_map_archive_{AV2_SCENARIO_ID}.json").unlink()
     with pytest.raises(Av2FormatError, match="map file"):
         scenario_files(synthetic_dir)
 
 
 def test_missing_column(tmp_path: Path):
-    folder = write_scenario(tmp_path, drop_columns=("heading",))
+    folder = write_av2_scenario(tmp_path, drop_columns=("heading",))
     with pytest.raises(Av2FormatError, match="heading"):
         read_scenario(folder)
 
 
 def test_duplicate_rows(tmp_path: Path):
-    records = scenario_records()
-    folder = write_scenario(tmp_path, records=records + [records[3]])
+    records = av2_scenario_records()
+    folder = write_av2_scenario(tmp_path, records=records + [records[3]])
     with pytest.raises(Av2FormatError, match="two rows for the same timestep"):
         read_scenario(folder)
 
 
 def test_timestep_out_of_range(tmp_path: Path):
-    records = scenario_records()
-    records[0]["timestep"] = NUM_STEPS
+    records = av2_scenario_records()
+    records[0]["timestep"] = AV2_STEPS
     with pytest.raises(Av2FormatError, match="timestep outside"):
-        read_scenario(write_scenario(tmp_path, records=records))
+        read_scenario(write_av2_scenario(tmp_path, records=records))
 
 
 def test_focal_track_without_rows(tmp_path: Path):
-    records = [r for r in scenario_records() if r["track_id"] != "F"]
+    records = [r for r in av2_scenario_records() if r["track_id"] != "F"]
     with pytest.raises(Av2FormatError, match="focal track"):
-        read_scenario(write_scenario(tmp_path, records=records))
+        read_scenario(write_av2_scenario(tmp_path, records=records))
 
 
 def test_truncated_parquet(synthetic_dir: Path):
-    path = synthetic_dir / f"scenario_{SCENARIO_ID}.parquet"
+    path = synthetic_dir / f"scenario_{AV2_SCENARIO_ID}.parquet"
     path.write_bytes(path.read_bytes()[:200])
     with pytest.raises(Av2FormatError, match="cannot read scenario table"):
         read_scenario_table(path)
 
 
 def test_bad_map_json(synthetic_dir: Path):
-    path = synthetic_dir / f"log_map_archive_{SCENARIO_ID}.json"
+    path = synthetic_dir / f"log_map_archive_{AV2_SCENARIO_ID}.json"
     path.write_text('{"lane_segments": {}, "pedestrian_crossings": {}}')
     with pytest.raises(Av2FormatError, match="drivable_areas"):
         read_map(path)

@@ -11,7 +11,7 @@ from polaris_planner.av2.features import Av2FeatureConfig
 from polaris_planner.checkpoints import load_checkpoint
 
 from tests.av2.conftest import tiny_model_config
-from tests.av2.synthetic import write_scenario
+from tests.synthetic import write_av2_scenario
 
 TINY_OPTIONS = [f"{k}={v}" for k, v in {
     "hidden_dim": 16, "num_heads": 2, "relative_ff_dim": 32, "decoder_ff_dim": 32, "head_hidden_dim": 32,
@@ -23,8 +23,8 @@ TINY_OPTIONS = [f"{k}={v}" for k, v in {
 
 def test_train_smoke(tmp_path: Path, capsys):
     for name, rotation in (("train-a", 0.1), ("train-b", 2.0), ("train-c", -1.0)):
-        write_scenario(tmp_path / "raw_train", rotation=rotation, scenario_id=name)
-    write_scenario(tmp_path / "raw_val", rotation=0.5, scenario_id="val-a")
+        write_av2_scenario(tmp_path / "raw_train", rotation=rotation, scenario_id=name)
+    write_av2_scenario(tmp_path / "raw_val", rotation=0.5, scenario_id="val-a")
     assert preprocess(tmp_path / "raw_train", tmp_path / "train", progress=False).samples == 3
     assert preprocess(tmp_path / "raw_val", tmp_path / "val", progress=False).samples == 1
     argv = ["av2", "train", "--train-cache", str(tmp_path / "train"), "--val-cache", str(tmp_path / "val"),

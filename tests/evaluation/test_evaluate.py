@@ -13,7 +13,7 @@ from polaris_planner.evaluation.cli import add_demo_parser, add_evaluate_parser
 from polaris_planner.evaluation.demo import DemoConfig, run
 from polaris_planner.evaluation.evaluate import EvaluationConfig, evaluate_files
 from polaris_planner.evaluation.frames import FrameConfig, frame_indices, scenario_files, split_by_scenario
-from tests.training.synthetic import FEATURES, tiny_checkpoint, tiny_scenario, write_scenarios
+from tests.synthetic import FEATURES, tiny_checkpoint, tiny_scenario, write_scenarios
 
 METHODS = {"polaris", "polaris_proposal", "constant_velocity", "lane_following"}
 KEYS = {"minFDE1", "minFDE6", "minADE1", "minADE6", "MR", "brier_minFDE", "OLS", "OLS_scenario"}

@@ -23,7 +23,7 @@ from polaris_planner.evaluation.probes import (
     with_lights,
 )
 from polaris_planner.model.polaris import Polaris
-from tests.training.synthetic import FEATURES, straight_sample, tiny_checkpoint, tiny_model_config, write_scenarios
+from tests.synthetic import FEATURES, straight_sample, tiny_checkpoint, tiny_model_config, write_scenarios
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "probe_behaviour.py"
 

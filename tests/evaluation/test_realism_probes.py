@@ -23,7 +23,7 @@ from polaris_planner.evaluation.realism_probes import (
     speed_probe,
     unknown_speed_limits,
 )
-from tests.training.synthetic import straight_sample, tiny_checkpoint
+from tests.synthetic import straight_sample, tiny_checkpoint
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "probe_realism.py"
 

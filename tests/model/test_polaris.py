@@ -11,7 +11,7 @@ from polaris_planner.contract import ContractError, collate
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.polaris import Polaris
 from polaris_planner.training.objective import PolarisObjective
-from tests.model.synthetic import random_world, scene_samples, single_thread, tiny_config, world_to_sample
+from tests.synthetic import random_world, scene_samples, single_thread, tiny_config, world_to_sample
 
 
 @pytest.fixture(autouse=True)

@@ -7,7 +7,7 @@ import torch.nn.functional as F
 from polaris_planner.model.map_encoder import PointNet
 from polaris_planner.model import relative
 from polaris_planner.model.relative import RelativeAttentionLayer, row_blocks
-from tests.model.synthetic import single_thread
+from tests.synthetic import single_thread
 
 
 @pytest.fixture(autouse=True)

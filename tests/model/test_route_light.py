@@ -15,7 +15,7 @@ from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.inputs import route_light_ahead, route_light_features
 from polaris_planner.model.polaris import Polaris
 from polaris_planner.training.train import load_growing
-from tests.training.synthetic import straight_sample, tiny_checkpoint, tiny_model_config
+from tests.synthetic import straight_sample, tiny_checkpoint, tiny_model_config
 
 RED, YELLOW, GREEN = int(TrafficLightState.RED), int(TrafficLightState.YELLOW), int(TrafficLightState.GREEN)
 UNKNOWN = int(TrafficLightState.UNKNOWN)

@@ -7,7 +7,7 @@ import pytest
 
 from polaris_planner.scene import ScenarioBuilder, ScenarioFormatError
 from polaris_planner.scene.schema import LightStatus, TrackType
-from tests.scene.synthetic import ORIGIN, STEPS, synthetic_builder, synthetic_scenario
+from tests.synthetic import ORIGIN, STEPS, synthetic_builder, synthetic_scenario
 
 T0_US = 1_000_000
 

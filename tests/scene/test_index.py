@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from polaris_planner.scene import ScenarioFormatError, list_scenarios, save_scenario
-from tests.scene.synthetic import NO_SIMULATED_STEP, STEPS, START_INDEX, T0_US, synthetic_scenario
+from tests.synthetic import NO_SIMULATED_STEP, STEPS, START_INDEX, T0_US, synthetic_scenario
 
 
 @pytest.fixture

@@ -23,7 +23,7 @@ from polaris_planner.scene import (
 )
 from polaris_planner.scene import storage
 from polaris_planner.scene.schema import FORMAT_VERSION
-from tests.scene.synthetic import NO_SIMULATED_STEP, ORIGIN, synthetic_scenario
+from tests.synthetic import NO_SIMULATED_STEP, ORIGIN, synthetic_scenario
 
 
 @pytest.fixture(scope="module")

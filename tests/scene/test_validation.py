@@ -12,7 +12,7 @@ import pytest
 from polaris_planner.scene import ScenarioFormatError, validate_scenario
 from polaris_planner.scene.overlaps import overlapping_lanes
 from polaris_planner.scene.schema import PolygonArea, Scenario, VehicleParameters
-from tests.scene.synthetic import synthetic_builder, synthetic_scenario
+from tests.synthetic import synthetic_builder, synthetic_scenario
 
 
 @pytest.fixture(scope="module")
@@ -143,7 +143,7 @@ def test_a_light_on_an_ordinary_lane_is_refused_and_names_the_connectors_to_use(
 
 
 def test_overlapping_ordinary_lanes_are_valid_and_the_writer_names_them_in_a_warning(caplog):
-    from tests.scene.synthetic import ORIGIN
+    from tests.synthetic import ORIGIN
 
     merging = np.array([[100.0, -8.0], [140.0, -2.0], [200.0, -2.0]]) + ORIGIN  # joins lane a2 from the right
     builder = synthetic_builder().add_lane("ramp", centerline=merging, width=3.5, successors=["c2"])

@@ -12,7 +12,7 @@ import torch
 from polaris_planner.contract import collate
 from polaris_planner.training.lightning_module import PolarisLightningModule
 from polaris_planner.training.optim import OptimConfig
-from tests.training.synthetic import FEATURES, straight_sample, tiny_model_config
+from tests.synthetic import FEATURES, straight_sample, tiny_model_config
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "bench_training.py"
 

@@ -14,7 +14,7 @@ from polaris_planner.model.polaris import Polaris
 from polaris_planner.training.head_health import HeadActivityMonitor, HiddenUnitRecorder, output_head_layers
 from polaris_planner.training.lightning_module import PolarisLightningModule
 from polaris_planner.training.optim import OptimConfig
-from tests.training.synthetic import FEATURES, handful, tiny_model_config
+from tests.synthetic import FEATURES, handful, tiny_model_config
 
 
 def _network(**overrides) -> Polaris:

@@ -12,7 +12,7 @@ from polaris_planner.contract import collate
 from polaris_planner.features.config import FeatureConfig
 from polaris_planner.training.lightning_module import PolarisLightningModule
 from polaris_planner.training.optim import OptimConfig
-from tests.training.synthetic import FEATURES, handful, tiny_model_config
+from tests.synthetic import FEATURES, handful, tiny_model_config
 
 
 def _module(**optim) -> PolarisLightningModule:

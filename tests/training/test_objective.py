@@ -11,7 +11,7 @@ from polaris_planner.model.outputs import PolarisOutput, StageOutput
 from polaris_planner.model.polaris import Polaris
 from polaris_planner.training.objective import PolarisObjective, masked_smooth_l1, winner_take_all
 from polaris_planner.training.optim import OptimConfig, build_optimizer, build_scheduler
-from tests.model.synthetic import scene_samples, single_thread, tiny_config
+from tests.synthetic import scene_samples, single_thread, tiny_config
 
 
 @pytest.fixture(autouse=True)

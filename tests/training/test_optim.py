@@ -17,7 +17,7 @@ from polaris_planner.training.optim import (
     parameter_groups,
     restrict_trainable,
 )
-from tests.model.synthetic import tiny_config
+from tests.synthetic import tiny_config
 
 
 def test_paper_defaults():

@@ -16,7 +16,7 @@ from polaris_planner.model.config import PolarisConfig
 from polaris_planner.training.cli import add_train_parser, apply_overrides, model_config_from_args
 from polaris_planner.training.optim import OptimConfig
 from polaris_planner.training.train import TrainRunConfig
-from tests.training.synthetic import tiny_model_config, write_scenarios
+from tests.synthetic import tiny_model_config, write_scenarios
 
 TINY_OPTIONS = [
     f"{key}={value}" for key, value in tiny_model_config().to_dict().items()

@@ -17,7 +17,7 @@ from nuplan.planning.simulation.simulation_log import SimulationLog  # noqa: E40
 
 from polaris_planner.nuplan.planning.simulation.planner.polaris_planner import PolarisPlanner  # noqa: E402
 from tests.nuplan.conftest import run_nonreactive_simulation  # noqa: E402
-from tests.training.synthetic import tiny_checkpoint  # noqa: E402
+from tests.synthetic import tiny_checkpoint  # noqa: E402
 
 SCENARIOS = ("following_lane_with_lead/0", "starting_left_turn/0")
 DURATION_S = 6.0  # 60 planner steps per scenario keep the test short; the benchmark script runs 15 s scenarios

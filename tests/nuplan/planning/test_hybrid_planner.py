@@ -27,7 +27,7 @@ from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion im
     stopping_states,
 )
 from tests.nuplan.planning.handmade import Drive, initialization, road_map  # noqa: E402
-from tests.training.synthetic import FEATURES, tiny_checkpoint  # noqa: E402
+from tests.synthetic import FEATURES, tiny_checkpoint  # noqa: E402
 
 F = FEATURES.future_steps
 T = np.arange(1, F + 1) * 0.1

@@ -25,7 +25,7 @@ from polaris_planner.nuplan.planning.simulation.planner.polaris_planner import (
 )
 from polaris_planner.contract import TrafficLightState  # noqa: E402
 from tests.nuplan.planning.handmade import Drive, initialization, red_light, road_map  # noqa: E402
-from tests.training.synthetic import FEATURES, tiny_checkpoint, tiny_model_config  # noqa: E402
+from tests.synthetic import FEATURES, tiny_checkpoint, tiny_model_config  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -34,7 +34,7 @@ from polaris_planner.nuplan.planning.training.modeling.polaris_model_wrapper imp
 from polaris_planner.nuplan.planning.training.preprocessing.features.polaris_feature import PolarisFeature  # noqa: E402
 from polaris_planner.nuplan.planning.training.trainer import TrainingConfigError, trainer_arguments  # noqa: E402
 from polaris_planner.training.optim import OptimConfig  # noqa: E402
-from tests.training.synthetic import straight_sample  # noqa: E402
+from tests.synthetic import straight_sample  # noqa: E402
 
 TINY = dict(hidden_dim=16, num_heads=2, relative_ff_dim=16, decoder_ff_dim=16, head_hidden_dim=16, score_hidden_dim=8,
             agent_mlp_dim=8, lane_point_dim=8, lane_pool_dim=16, encoder_layers=1, mamba_layers=1, refinement_stages=1)
