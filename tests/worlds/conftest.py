@@ -11,7 +11,6 @@ import hashlib
 from typing import Dict, List, Tuple
 
 import numpy as np
-import pytest
 
 from polaris_planner.scene.schema import Scenario
 from polaris_planner.worlds import generate_scenario
@@ -37,11 +36,6 @@ def unfiltered(scenario_type: str, seed: int, attempt: int = 0) -> Scenario:
     if key not in _RAW:
         _RAW[key] = attempt_scenario(scenario_type, seed, attempt)
     return _RAW[key]
-
-
-@pytest.fixture
-def scenario_of():
-    return generated
 
 
 def _float_arrays(scenario: Scenario) -> List[np.ndarray]:
