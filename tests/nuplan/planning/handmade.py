@@ -29,8 +29,8 @@ from nuplan.planning.simulation.simulation_time_controller.simulation_iteration 
 
 from polaris_planner.nuplan.map.map_api import PolarisMap
 from polaris_planner.scene.builder import ScenarioBuilder
+from polaris_planner.time_sampling import DT, STEP_US
 
-STEP_US = 100_000
 START_US = 1_000_000_000
 LANE_WIDTH = 3.5
 
@@ -90,7 +90,7 @@ class Drive:
     steps: int = 22  # history buffer length (2 s + current, as the devkit's 2.1 s buffer at 10 Hz)
 
     def ego(self, index: int) -> EgoState:
-        return ego_state(self.start_x + self.speed * index * 0.1, speed=self.speed, time_us=START_US + index * STEP_US)
+        return ego_state(self.start_x + self.speed * index * DT, speed=self.speed, time_us=START_US + index * STEP_US)
 
     def tracks(self, index: int) -> DetectionsTracks:
         time_us = START_US + index * STEP_US
