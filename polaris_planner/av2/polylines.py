@@ -6,12 +6,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .reader import Av2LaneSegment, Av2PedestrianCrossing
-
-
-def resample_polyline(points: np.ndarray, count: int) -> np.ndarray:
-    """`count` points equally spaced by arc length along one (K, D) polyline (see `resample_polylines`)."""
-    return resample_polylines([points], count)[0]
+from polaris_planner.av2.reader import Av2LaneSegment, Av2PedestrianCrossing
 
 
 def resample_polylines(polylines: Sequence[np.ndarray], count: int) -> np.ndarray:
