@@ -23,6 +23,7 @@ from polaris_planner.nuplan.planning.simulation.planner.tracking_rollout import 
     InitialMotion,
     TrackerModel,
     simulate_tracking,
+    tracked_step,
 )
 from polaris_planner.nuplan.planning.simulation.planner.plan_kinematics import local_poses, plans_to_local  # noqa: E402
 from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion import local_plan_states  # noqa: E402
@@ -78,6 +79,36 @@ def test_parameters_come_from_the_devkit_config():
     model = TrackerModel.from_devkit(get_pacifica_parameters())
     assert (model.q_longitudinal, model.r_longitudinal, model.r_lateral, model.horizon) == (10.0, 1.0, 1.0, 10)
     assert model.q_lateral.tolist() == [1.0, 10.0, 0.0] and model.wheel_base == pytest.approx(3.089)
+
+
+def test_the_devkit_free_constants_are_the_devkit_config():
+    vehicle = get_pacifica_parameters()
+    devkit, default = TrackerModel.from_devkit(vehicle), TrackerModel.nuplan_default(vehicle.wheel_base)
+    for name in TrackerModel.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(default, name), getattr(devkit, name), err_msg=name)
+
+
+def test_replanning_every_step_matches_the_devkit_simulation_loop():
+    """Closed loop: every 0.1 s a new plan from the current state, tracked for one step (the steering
+    angle and acceleration carried over), as `polaris_planner.closed_loop` drives."""
+    speed, xy = PLANS["accelerating s-bend"]
+    plan = plans_to_local(xy[None])[0]
+    reference = np.vstack([np.zeros(3), local_poses(plan, F)])
+    tracker, bicycle = _lqr(), KinematicBicycleModel(get_pacifica_parameters())
+    model = TrackerModel.nuplan_default(get_pacifica_parameters().wheel_base)
+    state = ego_state(3.0, 1.0, 0.3, speed=speed)
+    pose, motion = np.array([3.0, 1.0, 0.3]), InitialMotion(speed, 0.0, 0.0, 0.0)
+    for step in range(20):
+        now = SimulationIteration(TimePoint(state.time_us), step)
+        after = SimulationIteration(TimePoint(state.time_us + STEP_US), step + 1)
+        trajectory = InterpolatedTrajectory(local_plan_states(plan, F, state))
+        state = bicycle.propagate_state(state, tracker.track_trajectory(now, after, state, trajectory), TimePoint(STEP_US))
+        local, motion = tracked_step(reference, motion, model)
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        pose = np.array([pose[0] + c * local[0] - s * local[1], pose[1] + s * local[0] + c * local[1], pose[2] + local[2]])
+        np.testing.assert_allclose(pose[:2], [state.rear_axle.x, state.rear_axle.y], atol=1e-8, err_msg=f"step {step}")
+        assert motion.steering_angle == pytest.approx(state.tire_steering_angle, abs=1e-9)
+        assert motion.speed == pytest.approx(state.dynamic_car_state.rear_axle_velocity_2d.x, abs=1e-9)
 
 
 def test_too_short_references_are_refused():

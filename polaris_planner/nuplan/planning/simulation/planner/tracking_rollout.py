@@ -8,6 +8,10 @@ Its parameters are read from the devkit's own tracker config and bicycle model, 
 apart, and `tests/nuplan/planning/test_tracking_rollout.py` checks the result against
 `TwoStageController`. Every reference's velocity and curvature profiles are fitted once: the tracker
 fits the whole trajectory at every step, so the fit does not change as time runs.
+
+The module imports the devkit only inside `TrackerModel.from_devkit`: `TrackerModel.nuplan_default`
+carries the same constants without it (the test compares the two), so devkit-free closed-loop
+rollouts (`polaris_planner.closed_loop`) track plans with the same controller.
 """
 
 from __future__ import annotations
@@ -16,15 +20,15 @@ import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Tuple
 
 import numpy as np
 import torch
-from nuplan.common.actor_state.vehicle_parameters import VehicleParameters
-from nuplan.planning.simulation.controller.motion_model.kinematic_bicycle import KinematicBicycleModel
-from nuplan.planning.simulation.controller.tracker.lqr import LQRTracker
-from nuplan.planning.simulation.controller.tracker.tracker_utils import INITIAL_CURVATURE_PENALTY
 
 from polaris_planner.scoring.scene import EgoRollouts
+
+if TYPE_CHECKING:
+    from nuplan.common.actor_state.vehicle_parameters import VehicleParameters
 
 
 @dataclass(frozen=True)
@@ -45,12 +49,28 @@ class TrackerModel:
     max_steering_angle: float
     accel_time_constant: float
     steering_time_constant: float
+    initial_curvature_penalty: float
 
     @classmethod
-    def from_devkit(cls, vehicle: VehicleParameters) -> "TrackerModel":
+    def nuplan_default(cls, wheel_base: float) -> "TrackerModel":
+        """The devkit 1.2's `lqr_tracker.yaml` and `KinematicBicycleModel` defaults, without the devkit
+        (tests/nuplan/planning/test_tracking_rollout.py checks them against `from_devkit`)."""
+        return cls(
+            q_longitudinal=10.0, r_longitudinal=1.0, q_lateral=np.array([1.0, 10.0, 0.0]), r_lateral=1.0,
+            dt=0.1, horizon=10, jerk_penalty=1e-4, curvature_rate_penalty=1e-2,
+            stopping_gain=0.5, stopping_velocity=0.2, wheel_base=float(wheel_base),
+            max_steering_angle=math.pi / 3, accel_time_constant=0.2, steering_time_constant=0.05,
+            initial_curvature_penalty=1e-10,
+        )
+
+    @classmethod
+    def from_devkit(cls, vehicle: "VehicleParameters") -> "TrackerModel":
         """The values of the devkit's `lqr_tracker.yaml` and `KinematicBicycleModel` for `vehicle`."""
         import nuplan.planning.script as devkit_script
         from hydra.utils import instantiate
+        from nuplan.planning.simulation.controller.motion_model.kinematic_bicycle import KinematicBicycleModel
+        from nuplan.planning.simulation.controller.tracker.lqr import LQRTracker
+        from nuplan.planning.simulation.controller.tracker.tracker_utils import INITIAL_CURVATURE_PENALTY
         from omegaconf import OmegaConf
 
         folder = Path(devkit_script.__file__).parent / "config" / "simulation" / "ego_controller" / "tracker"
@@ -64,6 +84,7 @@ class TrackerModel:
             stopping_gain=tracker._stopping_proportional_gain, stopping_velocity=tracker._stopping_velocity,
             wheel_base=vehicle.wheel_base, max_steering_angle=bicycle._max_steering_angle,
             accel_time_constant=bicycle._accel_time_constant, steering_time_constant=bicycle._steering_angle_time_constant,
+            initial_curvature_penalty=INITIAL_CURVATURE_PENALTY,
         )
 
 
@@ -80,6 +101,20 @@ class InitialMotion:
 def simulate_tracking(references: np.ndarray, initial: InitialMotion, steps: int, model: TrackerModel) -> EgoRollouts:
     """Track K reference trajectories (K, N, 3) (ego-frame rear-axle poses `model.dt` apart, pose 0 the
     current one) for `steps` controller steps from `initial`; returns the K simulated rear-axle states."""
+    return _simulate(references, initial, steps, model)[0]
+
+
+def tracked_step(reference: np.ndarray, initial: InitialMotion, model: TrackerModel) -> Tuple[np.ndarray, InitialMotion]:
+    """One controller step along one reference (N, 3), as the simulation takes it every 0.1 s: the next
+    rear-axle pose in the current ego frame (3,) and the motion the next step starts from."""
+    rollout, steering = _simulate(np.asarray(reference)[None], initial, 1, model)
+    pose = np.array([rollout.x[0, 1], rollout.y[0, 1], rollout.heading[0, 1]])
+    return pose, InitialMotion(speed=float(rollout.speed[0, 1]), acceleration=float(rollout.acceleration[0, 1]),
+                               steering_angle=float(steering[0, 1]), yaw_rate=float(rollout.yaw_rate[0, 1]))
+
+
+def _simulate(references: np.ndarray, initial: InitialMotion, steps: int, model: TrackerModel) -> Tuple[EgoRollouts, np.ndarray]:
+    """`simulate_tracking` and the steering angles (K, steps + 1) of its states."""
     references = np.asarray(references, dtype=np.float64)
     count, length = references.shape[:2]
     if steps >= length:
@@ -117,7 +152,7 @@ def simulate_tracking(references: np.ndarray, initial: InitialMotion, steps: int
         steering[:, k + 1] = np.clip(new_steering, -model.max_steering_angle, model.max_steering_angle)
         acceleration[:, k + 1] = new_accel
     yaw_rate[:, 1:] = speed[:, 1:] * np.tan(steering[:, 1:]) / wheel_base
-    return EgoRollouts(x=x, y=y, heading=heading, speed=speed, acceleration=acceleration, yaw_rate=yaw_rate, dt=dt)
+    return EgoRollouts(x=x, y=y, heading=heading, speed=speed, acceleration=acceleration, yaw_rate=yaw_rate, dt=dt), steering
 
 
 def _reference_profiles(references: np.ndarray, model: TrackerModel) -> tuple[np.ndarray, np.ndarray]:
@@ -140,7 +175,7 @@ def _reference_profiles(references: np.ndarray, model: TrackerModel) -> tuple[np
     design = np.broadcast_to(np.tri(m, m), (count, m, m)) * (velocity[..., None] * dt**2)
     design[:, :, 0] = velocity * dt
     penalty = model.curvature_rate_penalty * np.eye(m)
-    penalty[0, 0] = INITIAL_CURVATURE_PENALTY
+    penalty[0, 0] = model.initial_curvature_penalty
     solution = _regularised_least_squares(design, heading_step, penalty)
     curvature = solution[:, :1] + np.concatenate([np.zeros((count, 1)), np.cumsum(solution[:, 1:] * dt, axis=1)], axis=1)
     return velocity, curvature
