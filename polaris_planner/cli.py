@@ -16,6 +16,7 @@ from polaris_planner.runtime import retain_freed_memory
 
 def build_parser() -> argparse.ArgumentParser:
     from polaris_planner.av2.cli import add_av2_parser
+    from polaris_planner.closed_loop.cli import add_dagger_parser
     from polaris_planner.evaluation.cli import add_demo_parser, add_evaluate_parser
     from polaris_planner.training.cli import add_train_parser
     from polaris_planner.worlds.cli import add_generate_parser
@@ -24,7 +25,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     parser.add_argument("--log-level", default="WARNING", help="logging level (DEBUG, INFO, WARNING, ...)")
     subparsers = parser.add_subparsers(dest="command", required=True)
-    for add in (add_generate_parser, add_train_parser, add_evaluate_parser, add_demo_parser, add_av2_parser):
+    for add in (add_generate_parser, add_train_parser, add_evaluate_parser, add_demo_parser, add_av2_parser,
+                add_dagger_parser):
         add(subparsers)
     return parser
 

@@ -105,14 +105,15 @@ def _check_collisions(scenario: Scenario, ego: np.ndarray, tracks: np.ndarray) -
     return [f"ego collides with {scenario.tracks.track_ids[a]} at step {b}" for a, b in zip(k[hits][order], t[hits][order])][:MAX_REPORTS]
 
 
-def _drivable_union(scenario: Scenario):
+def drivable_union(scenario: Scenario):
+    """The union of the map's drivable areas, grown by TOLERANCE (polygon resampling)."""
     return shapely.union_all([Polygon(a.polygon) for a in scenario.map.drivable_areas]).buffer(TOLERANCE)
 
 
 def _check_drivable(scenario: Scenario, ego: np.ndarray) -> List[str]:
     if not scenario.map.drivable_areas:
         return ["map has no drivable area"]
-    area = _drivable_union(scenario)
+    area = drivable_union(scenario)
     shapely.prepare(area)
     corners = ego.reshape(-1, 2)
     inside = shapely.contains_xy(area, corners[:, 0], corners[:, 1]).reshape(-1, 4).all(axis=1)

@@ -42,10 +42,10 @@ from nuplan.planning.simulation.trajectory.abstract_trajectory import AbstractTr
 from nuplan.planning.simulation.trajectory.interpolated_trajectory import InterpolatedTrajectory
 
 from polaris_planner.checkpoints import DEFAULT_CHECKPOINT, CheckpointError, PolarisCheckpoint, load_model
-from polaris_planner.contract import PolarisSample, collate
-from polaris_planner.features.augment import drop_ego_history
+from polaris_planner.contract import PolarisSample
 from polaris_planner.kernels import cpu_kernels
 from polaris_planner.model.outputs import PolarisOutput
+from polaris_planner.nuplan.planning.simulation.planner.network_step import network_batch, top_mode_positions
 from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion import (
     ConversionConfig,
     NonFiniteTrajectoryError,
@@ -191,9 +191,7 @@ class PolarisPlanner(AbstractPlanner):
         started = time.perf_counter()
         try:
             sample = self._builder.get_features_from_simulation(current_input, self._initialization).sample()
-            if self.ego_history_steps is not None:
-                sample = drop_ego_history(sample, int(self.ego_history_steps))
-            batch = collate([sample]).to(self.device)
+            batch = network_batch(sample, self.ego_history_steps).to(self.device)
         except Exception as error:  # any feature failure: stop safely, keep the simulation alive
             self._feature_runtimes.append(time.perf_counter() - started)
             return self._fallback(current_input, current, "building features failed", error)
@@ -221,7 +219,7 @@ class PolarisPlanner(AbstractPlanner):
 
     def _read_output(self, output: PolarisOutput) -> Any:
         """What the conversion needs from the network's output: here the top mode's positions (F, 2)."""
-        return output.top_mode().cartesian[0].float().cpu().numpy()
+        return top_mode_positions(output)
 
     def _plan_states(self, network: Any, sample: PolarisSample, current: EgoState) -> List[EgoState]:
         """The trajectory's states from `_read_output`'s result (the sample is what the network saw)."""
