@@ -46,7 +46,6 @@ from polaris_planner.training.train import TrainRunConfig, train
 logger = logging.getLogger(__name__)
 
 SETTINGS_FILE = "settings.json"
-FEATURE_CACHE = "feature_cache"
 CURVE_JSON, CURVE_PNG = "curve.json", "curve.png"
 ROLLOUT_MANIFEST, ITERATION_MANIFEST, VALIDATION_FILE = "rollout.json", "manifest.json", "validation.json"
 # Settings that may change between a run and its resumption (they do not change any result).
@@ -183,13 +182,16 @@ def link_mix(folder: Path, files: Sequence[Path]) -> Path:
 
 def train_iteration(config: DaggerConfig, iteration: int, weights: Path, samples: Sequence[Path],
                     logged: Sequence[Path]) -> Dict[str, Any]:
+    """Train from `weights` on the labelled samples and logged files. Each iteration caches its own mix
+    (in its training folder): the cache records a sample's scenario by the path it was first cached
+    from, which another iteration's links would not match (caching runs at ~25 scenario files/s)."""
     folder = iteration_dir(config.out_dir, iteration)
     mix = link_mix(folder / "mix", [*samples, *logged])
     out = folder / "train"
     if out.exists():  # a training that did not finish: start it again from the same weights
         shutil.rmtree(out)
     run = TrainRunConfig(
-        data_dir=mix, out_dir=out, cache_dir=config.out_dir / FEATURE_CACHE, init_weights=weights,
+        data_dir=mix, out_dir=out, init_weights=weights,
         epochs=config.epochs, warmup_epochs=config.warmup_epochs, batch_size=config.batch_size, lr=config.lr,
         max_steps=config.max_steps, val_fraction=config.val_fraction, split_seed=config.seed,
         seed=config.seed + iteration, augmentation=config.augmentation, progress=config.progress,

@@ -56,8 +56,19 @@ def test_visited_states_become_trainable_samples_labelled_by_the_expert(tmp_path
 
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory, world_folders, tiny_weights):
-    config = _config(tmp_path_factory.mktemp("dagger"), world_folders, tiny_weights)
+    config = _config(tmp_path_factory.mktemp("dagger"), world_folders, tiny_weights, iterations=2)
     return config, run(config)
+
+
+def test_every_iteration_trains_on_all_labelled_samples_so_far_and_its_logged_share(finished_run):
+    config, _ = finished_run
+    first, second = (json.loads((config.out_dir / f"iter_00{i}" / "manifest.json").read_text()) for i in (1, 2))
+    labelled = len(first["rollout"]["sample_files"]) + len(second["rollout"]["sample_files"])
+    assert second["mix"]["labelled_samples"] == labelled
+    logged = sum(len(SamplingConfig().steps(load_scenario(p).num_steps, FeatureConfig())) for p in second["mix"]["logged_files"])
+    assert second["train"]["train_samples"] + second["train"]["val_samples"] == labelled + logged
+    assert logged >= labelled  # logged_share 0.5: at least as many logged samples as labelled ones
+    assert second["beta"] == pytest.approx(0.25) and second["weights_in"] == first["weights_out"]
 
 
 def test_one_iteration_writes_manifests_samples_export_and_curve(finished_run, tiny_weights):
@@ -69,7 +80,7 @@ def test_one_iteration_writes_manifests_samples_export_and_curve(finished_run, t
     assert 0.0 < manifest["rollout"]["summary"]["expert_step_share"] < 1.0
     assert manifest["train"]["train_samples"] + manifest["train"]["val_samples"] >= len(samples)
     assert manifest["mix"]["logged_files"]  # logged scenarios are mixed in
-    assert [point["iteration"] for point in result["curve"]] == [0, 1]
+    assert [point["iteration"] for point in result["curve"]] == [0, 1, 2]
     assert all(np.isfinite(point["minFDE1"]) and 0.0 <= point["closed_loop_score"] <= 1.0 for point in result["curve"])
     assert (config.out_dir / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert manifest["weights_in"] == str(tiny_weights)
@@ -83,11 +94,11 @@ def test_the_export_is_float16_and_records_its_lineage(finished_run, tiny_weight
     assert payload["weights_dtype"] == "float16"
     lineage = exported.metadata["lineage"]
     assert lineage["init_sha256"] == file_sha256(tiny_weights) and lineage["init_checkpoint"] == str(tiny_weights)
-    assert lineage["iterations"] == 1 and lineage["command"] == "test"
+    assert lineage["iterations"] == 2 and lineage["command"] == "test"
     assert lineage["data"]["scenario_seeds"] == [generated(*world).metadata.seed for world in sorted(TRAIN_WORLDS)]
     assert lineage["validation"]["scenario_seeds"] == [generated(*world).metadata.seed for world in VAL_WORLDS]
-    assert lineage["settings"]["beta"] == 0.5 and len(lineage["curve"]) == 2
-    trained = load_checkpoint(config.out_dir / "iter_001" / "train" / "polaris.pt")
+    assert lineage["settings"]["beta"] == 0.5 and len(lineage["curve"]) == 3
+    trained = load_checkpoint(config.out_dir / "iter_002" / "train" / "polaris.pt")
     for name, tensor in trained.state_dict.items():  # the export is the iteration's weights, in half precision
         torch.testing.assert_close(exported.state_dict[name], tensor.half().float(), rtol=0, atol=0)
 
@@ -119,10 +130,13 @@ def test_a_run_killed_after_its_rollouts_resumes_to_the_same_result(tmp_path, wo
         resumed = run(config)
     # neither the finished rollouts nor the init weights' validation ran again: only the new weights' validation
     assert calls and all(task.samples_dir is None and task.weights != tiny_weights for task in calls)
-    assert resumed["curve"] == json.loads((reference.out_dir / "curve.json").read_text())
-    mine, theirs = load_checkpoint(config.export_path), load_checkpoint(reference.export_path)
+    assert resumed["curve"] == json.loads((reference.out_dir / "curve.json").read_text())[:2]
+    mine = load_checkpoint(config.out_dir / "iter_001" / "train" / "polaris.pt")
+    theirs = load_checkpoint(reference.out_dir / "iter_001" / "train" / "polaris.pt")
+    exported = load_checkpoint(config.export_path)
     for name, tensor in theirs.state_dict.items():
         torch.testing.assert_close(mine.state_dict[name], tensor, rtol=0, atol=0)
+        torch.testing.assert_close(exported.state_dict[name], tensor.half().float(), rtol=0, atol=0)
 
 
 def test_resuming_with_other_settings_or_exporting_over_the_init_is_refused(tmp_path, world_folders, tiny_weights,
