@@ -34,9 +34,10 @@ from polaris_planner.nuplan.planning.simulation.planner.plan_kinematics import (
     plan_to_local,
 )
 from polaris_planner.nuplan.planning.simulation.planner.tracking_rollout import InitialMotion, TrackerModel, tracked_step
-from polaris_planner.scene.schema import DT, SIMULATION_STEPS, EgoTrack, Scenario
+from polaris_planner.scene.schema import EgoTrack, Scenario
 from polaris_planner.scoring.scene import DrivableArea
 from polaris_planner.scoring.score import ScoringConfig
+from polaris_planner.time_sampling import DT, SIMULATION_STEPS
 from polaris_planner.worlds.checks import drivable_union
 from polaris_planner.worlds.expert import WorldExpert
 from polaris_planner.worlds.geometry import box_corners, boxes_overlap

@@ -13,7 +13,8 @@ from typing import List
 import numpy as np
 
 from polaris_planner.closed_loop.rollout import Rollout
-from polaris_planner.scene.schema import HISTORY_STEPS, Scenario
+from polaris_planner.scene.schema import Scenario
+from polaris_planner.time_sampling import HISTORY_STEPS
 from polaris_planner.scene.storage import SCENARIO_SUFFIX, save_scenario
 from polaris_planner.worlds.expert import WorldExpert
 from polaris_planner.worlds.labels import labelled_scenario

@@ -15,7 +15,8 @@ from typing import Dict
 import numpy as np
 
 from polaris_planner.closed_loop.rollout import Rollout
-from polaris_planner.scene.schema import DT, Scenario, TrackType
+from polaris_planner.scene.schema import Scenario, TrackType
+from polaris_planner.time_sampling import DT
 from polaris_planner.scoring.scene import AgentBoxes, DrivableArea, EgoRollouts, EgoShape, LanePoints
 from polaris_planner.scoring.score import ScoringConfig, score_modes
 from polaris_planner.worlds.checks import drivable_union

@@ -8,7 +8,7 @@ import pytest
 
 from polaris_planner.checkpoints import load_model
 from polaris_planner.scene.storage import save_scenario
-from tests.training.synthetic import tiny_checkpoint
+from tests.synthetic import tiny_checkpoint
 from tests.worlds.conftest import generated
 
 TRAIN_WORLDS = (("following_lane_with_lead", 0), ("starting_left_turn", 0))

@@ -19,7 +19,7 @@ from polaris_planner.closed_loop.samples import write_labelled_samples
 from polaris_planner.features.cache import CachedSampleDataset, SamplingConfig, build_cache
 from polaris_planner.features.config import FeatureConfig
 from polaris_planner.scene import load_scenario
-from polaris_planner.scene.schema import HISTORY_STEPS
+from polaris_planner.time_sampling import HISTORY_STEPS
 from polaris_planner.worlds.expert import WorldExpert
 from tests.worlds.conftest import generated
 
