@@ -72,6 +72,9 @@ class LaneReturnParams:
     duration: float = 3.0  # s
     min_length: float = 8.0  # m (from standstill)
     max_length: float = 60.0  # m
+    # s: the plan turns as the path does this long ahead (0: with the path). A tracked plan lags: the
+    # devkit's LQR tracker follows a change of curvature about a second late (WorldExpertPlanner).
+    tracking_lead: float = 0.0
 
 
 @dataclass(frozen=True)

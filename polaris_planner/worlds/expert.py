@@ -150,6 +150,7 @@ class _ReplayedWorld(Simulation):
         self.s[:], self.v[:], self.a[:] = s, speed, accel
         self.change_end[:], self.merge_until[:], self.merge_speed[:] = -np.inf, 0, np.inf
         self._candidates, self._conflicts = None, None
+        self.ego_changes = []
         ref_log, direction_log = np.zeros((steps + 1, 2)), np.zeros((steps + 1, 2))
         speed_log, accel_log = np.zeros(steps + 1), np.zeros(steps + 1)
         for k in range(steps + 1):
@@ -196,14 +197,21 @@ def world_from_scenario(scenario: Scenario, origin: np.ndarray) -> Tuple[WorldMa
     return world, crossings
 
 
-def return_profile(offset: float, drift: float, length: float, margin: float) -> np.ndarray:
-    """Lateral offsets (every PATH_SPACING m) from `offset` with slope `drift` down to 0 at `length`,
-    then 0 for `margin` m: the cubic Hermite curve. Replanned every step from wherever the vehicle
-    is, its curvature at the start (-6 offset / length^2 - 4 drift / length) brings the vehicle back
-    like a damped spring (damping ratio 0.82, time constant half the return's duration); the
-    lane-change blend of the return keeps that start and ends it without a curvature step."""
-    x = np.minimum(PATH_SPACING * np.arange(int(math.ceil((length + margin) / PATH_SPACING)) + 1) / length, 1.0)
-    return offset * (1 - 3 * x**2 + 2 * x**3) + drift * length * (x - 2 * x**2 + x**3)
+def return_profile(offset: float, drift: float, curve_ahead: float, length: float, margin: float) -> np.ndarray:
+    """Lateral offsets (every PATH_SPACING m) from `offset` with slope `drift` down to 0 with zero slope
+    and bend at `length`, then 0 for `margin` m: a quintic Hermite curve whose second derivative at
+    the start is the cubic Hermite's (-6 offset / length^2 - 4 drift / length: replanned every step
+    from wherever the vehicle is, it brings the vehicle back like a damped spring, damping ratio 0.82)
+    plus `curve_ahead`, the path's curvature some way ahead less its curvature here: the plan then
+    turns into and out of curves before the path does, by as much as a tracker lags behind. Unlike
+    the cubic, it ends without a curvature step."""
+    u = np.minimum(PATH_SPACING * np.arange(int(math.ceil((length + margin) / PATH_SPACING)) + 1) / length, 1.0)
+    bend = -6.0 * offset / length**2 - 4.0 * drift / length + curve_ahead
+    u2, u3 = u * u, u * u * u
+    h0 = 1 - 10 * u3 + 15 * u2 * u2 - 6 * u3 * u2
+    h1 = u - 6 * u3 + 8 * u2 * u2 - 3 * u3 * u2
+    h2 = 0.5 * (u2 - 3 * u3 + 3 * u2 * u2 - u3 * u2)
+    return offset * h0 + drift * length * h1 + bend * length**2 * h2
 
 
 class WorldExpert:
@@ -281,20 +289,40 @@ class WorldExpert:
         return lane_id, [self.world.lanes[lane_id].roadblock_id, *self.route]
 
     def plan(self, row: int, pose: Sequence[float], speed: float, accel: float = 0.0) -> ExpertPlan:
+        """The plan from `pose` at log row `row`.
+
+        A lane change the driver starts at once (its lane is blocked, the route needs another lane) is
+        planned as a return to the new lane from where the vehicle is: asked again half-way, the
+        expert goes on with it instead of starting it over (a blend restarted every step never leaves
+        its lane)."""
         xy = np.asarray(pose[:2], dtype=np.float64) - self.origin
         heading = float(pose[2])
         speed = max(float(speed), 0.0)
         lane_id, route = self._return_lane(xy, heading)
+        params = self.config.expert.lane_return
+        length = float(np.clip(params.duration * speed, params.min_length, params.max_length))
+        rollout = self._drive_from(lane_id, route, xy, heading, speed, float(accel), length, row)
+        changes = [change for change in self.sim.ego_changes if change[0] == 0]
+        if changes:
+            lane_id = changes[0][2]
+            change = self.config.expert.lane_change
+            length = float(np.clip(change.duration * speed, change.min_length, change.max_length))
+            rollout = self._drive_from(lane_id, route, xy, heading, speed, float(accel), length, row)
+        ref, direction, v, a = rollout
+        poses = np.concatenate([ref + self.origin, atan2(direction[:, 1], direction[:, 0])[:, None]], axis=1)
+        return ExpertPlan(poses, v, a, lane_id)
+
+    def _drive_from(self, lane_id: str, route: List[str], xy: np.ndarray, heading: float, speed: float, accel: float,
+                    length: float, row: int):
+        """The rollout from a pose that joins `lane_id` over `length` m (the return profile), then drives on."""
         good = self.good if route is self.route else self.sim.graph.good_lanes(route)
         target = self.sim._plan_path(lane_id, route, good)
         s = target.nearest_s(xy)
         _, offset = target.project(xy[None], np.array([s]))
         _, tangent = target.sample(np.array(s))
         drift = math.tan(float(wrap_angle(heading - math.atan2(tangent[1], tangent[0]))))
-        params = self.config.expert.lane_return
-        length = float(np.clip(params.duration * speed, params.min_length, params.max_length))
-        beside = offset_path(target, s, return_profile(float(offset[0]), drift, length, RETURN_MARGIN))
-        path = blend_paths(beside, target, s, length, self.sim.crossing_polygons, events_from=s)
-        ref, direction, v, a = self.sim.rollout(path, s, speed, float(accel), row, self.lights, self.horizon_steps)
-        poses = np.concatenate([ref + self.origin, atan2(direction[:, 1], direction[:, 0])[:, None]], axis=1)
-        return ExpertPlan(poses, v, a, lane_id)
+        lead = self.config.expert.lane_return.tracking_lead * speed
+        curve_ahead = float(np.interp(s + lead, target.s, target.curvature) - np.interp(s, target.s, target.curvature))
+        beside = offset_path(target, s, return_profile(float(offset[0]), drift, curve_ahead, length, RETURN_MARGIN))
+        path = blend_paths(beside, target, s, length + RETURN_MARGIN, self.sim.crossing_polygons, events_from=s)
+        return self.sim.rollout(path, s, speed, accel, row, self.lights, self.horizon_steps)

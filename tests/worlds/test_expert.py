@@ -77,3 +77,21 @@ def test_a_state_off_the_route_still_gets_a_plan():
     start = _offset_start(scenario, scenario.start_index, 6.0, 0.0)  # beyond the lane, maybe on another
     plan = expert.plan(scenario.start_index, start, 8.0, 0.0)
     assert np.isfinite(plan.pose).all() and plan.pose.shape == (FUTURE_STEPS + 1, 3)
+
+
+LANE_CHANGE = ("changing_lane", 3952885737)  # seed 0's second changing_lane (run_benchmark --per-type 2): a parked car
+
+
+def test_asked_again_every_step_it_goes_through_with_a_lane_change():
+    """Driving the expert's own next state, replanned every step, changes lanes as the log does (a lane
+    change restarted at every step would never leave its lane and end behind the parked car)."""
+    scenario = generated(*LANE_CHANGE)
+    expert = WorldExpert(scenario)
+    ego, row = scenario.ego, scenario.start_index
+    pose, speed, accel = ego.pose[row], ego.velocity[row, 0], 0.0
+    for k in range(45):
+        plan = expert.plan(row + k, pose, speed, accel)
+        pose, speed, accel = plan.pose[1], plan.speed[1], plan.accel[1]
+    assert np.linalg.norm(ego.pose[row + 45, :2] - ego.pose[row, :2]) > 20.0  # the log's ego is well under way,
+    apart = np.linalg.norm(pose[:2] - ego.pose[row + 45, :2])
+    assert apart < 1.5 and speed > 0.8 * ego.velocity[row + 45, 0]  # beside it on the new lane, not braking behind
