@@ -9,6 +9,7 @@ Only scenarios of our own scenario builder carry the log it needs (`PolarisScena
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from typing import List, Optional, Type
 
@@ -27,12 +28,24 @@ from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion im
     stopping_states,
 )
 from polaris_planner.scene.schema import FUTURE_STEPS
+from polaris_planner.worlds.config import WorldConfig
 from polaris_planner.worlds.expert import WorldExpert
 
 logger = logging.getLogger(__name__)
 
 # The expert's plan is smooth already (a kinematically consistent path, IDM+ speeds): no smoothing.
 EXPERT_CONVERSION = ConversionConfig(smoothing_window=0)
+# s: the LQR tracker follows a change of the plan's curvature about a second late (it fits one
+# steering rate over its 1 s horizon), so the plan turns as the lane does 1.5 s ahead: tracked, the ego
+# stays on the lane through tight turns (starting_right_turn leaves the drivable area without).
+TRACKING_LEAD_S = 1.5
+
+
+def tracked_expert_config(tracking_lead_s: float) -> WorldConfig:
+    """The worlds' configuration with the expert's plans turning `tracking_lead_s` ahead of its lanes."""
+    config = WorldConfig()
+    lane_return = dataclasses.replace(config.expert.lane_return, tracking_lead=tracking_lead_s)
+    return dataclasses.replace(config, expert=dataclasses.replace(config.expert, lane_return=lane_return))
 
 
 def expert_states(expert: WorldExpert, row: int, current: EgoState) -> List[EgoState]:
@@ -49,11 +62,14 @@ class WorldExpertPlanner(AbstractPlanner):
 
     requires_scenario: bool = True
 
-    def __init__(self, scenario: AbstractScenario, horizon_steps: int = FUTURE_STEPS):
+    def __init__(self, scenario: AbstractScenario, horizon_steps: int = FUTURE_STEPS, tracking_lead_s: float = TRACKING_LEAD_S):
         if horizon_steps < 1:
             raise ValueError(f"horizon_steps must be >= 1, got {horizon_steps}")
+        if not tracking_lead_s >= 0.0:
+            raise ValueError(f"tracking_lead_s must be >= 0, got {tracking_lead_s}")
         self._scenario = scenario
         self._horizon_steps = int(horizon_steps)
+        self._tracking_lead_s = float(tracking_lead_s)
         self._expert: Optional[WorldExpert] = None
         self.fallback_count = 0
 
@@ -70,7 +86,7 @@ class WorldExpertPlanner(AbstractPlanner):
                 f"WorldExpertPlanner needs a scenario of polaris_planner's scenario builder (it reads the log); "
                 f"got {type(self._scenario).__name__}"
             )
-        self._expert = WorldExpert(data, horizon_steps=self._horizon_steps)
+        self._expert = WorldExpert(data, tracked_expert_config(self._tracking_lead_s), horizon_steps=self._horizon_steps)
 
     def compute_planner_trajectory(self, current_input: PlannerInput) -> AbstractTrajectory:
         if self._expert is None:
