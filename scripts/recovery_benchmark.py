@@ -55,11 +55,16 @@ def of_planner(values: Dict[str, object], planner: str, default: object) -> obje
     return next(iter(values.values())) if len(values) == 1 else default
 
 
+def final_scores(result: ChallengeResult) -> Dict[str, float]:
+    """Planner -> final score of a run (a failed simulation scoring 0)."""
+    return {planner: score.score for planner, score in result.scores.items()}
+
+
 def print_tables(results: Dict[str, Dict[str, ChallengeResult]], challenge: str) -> None:
     name = SHORT_NAMES[challenge]
     print(f"\n{'planner':<22}{name + ' logged start':>20}{name + ' perturbed':>20}{'difference':>12}")
     for planner, by_start in results.items():
-        scores = [of_planner(by_start[s].final_scores, planner, float("nan")) for s in STARTS]
+        scores = [of_planner(final_scores(by_start[s]), planner, float("nan")) for s in STARTS]
         print(f"{planner:<22}{scores[0]:>20.4f}{scores[1]:>20.4f}{scores[1] - scores[0]:>12.4f}")
     print("\nper-metric means (logged start / perturbed start)")
     metrics = sorted({m for by_start in results.values() for r in by_start.values() for means in r.metric_means.values() for m in means})
@@ -104,7 +109,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         results[planner] = {start: run_or_read(start, planner, args) for start in STARTS}
     if args.json:
         summary = {
-            planner: {start: {"final_scores": r.final_scores, "metric_means": r.metric_means, "simulations": r.simulations,
+            planner: {start: {"final_scores": final_scores(r), "metric_means": r.metric_means, "simulations": r.simulations,
                               "failures": r.failures} for start, r in by_start.items()}
             for planner, by_start in results.items()
         }
