@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Tuple
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from polaris_planner.scoring.scene import AgentBoxes, DrivableArea, EgoRollouts, EgoShape, LanePoints
 from polaris_planner.worlds.geometry import box_corners, boxes_overlap, to_frame
@@ -156,18 +157,19 @@ def _collisions(ego: EgoRollouts, centre: np.ndarray, corners: np.ndarray, agent
 
 def _nearest_lane_points(points: np.ndarray, lanes: LanePoints, reach: float) -> Tuple[np.ndarray, ...]:
     """For each point (K, S, 2): the nearest lane point and whether it is within `reach`, then the same
-    among route lanes (any lane where no route lane is in view)."""
+    among route lanes (any lane where no route lane is in view). A k-d tree per subset: the brute-force
+    distance table (K, S, Q) was the scorer's largest cost."""
     shape = points.shape[:-1]
     if len(lanes.xy) == 0:
         nothing = np.zeros(shape, dtype=int), np.zeros(shape, dtype=bool)
         return nothing + nothing
-    delta = points[..., None, :] - lanes.xy
-    distance = delta[..., 0] ** 2 + delta[..., 1] ** 2  # (K, S, Q)
+    flat = points.reshape(-1, 2)
     found = []
-    for subset in (None, lanes.on_route if lanes.on_route.any() else None):
-        masked = distance if subset is None else np.where(subset, distance, np.inf)
-        index = masked.argmin(axis=-1)
-        found += [index, np.take_along_axis(masked, index[..., None], axis=-1)[..., 0] <= reach**2]
+    for subset in (None, np.flatnonzero(lanes.on_route) if lanes.on_route.any() else None):
+        candidates = lanes.xy if subset is None else lanes.xy[subset]
+        distance, index = cKDTree(candidates).query(flat)
+        index = index if subset is None else subset[index]
+        found += [index.reshape(shape), (distance <= reach).reshape(shape)]
     return tuple(found)
 
 
