@@ -186,13 +186,21 @@ def lane_following(
     """The ego keeps its current speed along the centerline of its route lane (global map and pose in,
     ego-frame future out). Off the route, the nearest lane of any roadblock is used; with no usable lane
     it degrades to driving straight ahead at that speed."""
+    return along_route(graph, route_roadblock_ids, ego_pose, abs(float(speed)) * future_times(num_steps, dt))
+
+
+def along_route(graph: LaneGraph, route_roadblock_ids: Sequence[str], ego_pose: np.ndarray,
+                distances: np.ndarray) -> Trajectory:
+    """Ego-frame positions and headings at `distances` (m, increasing) along the centerline of the
+    ego's route lane and its successors, from the ego's projection onto it (the lane choice of
+    `lane_following`); straight ahead of the ego where no lane is usable."""
     ego_pose = np.asarray(ego_pose, dtype=np.float64)
+    distances = np.asarray(distances, dtype=np.float64)
     route = set(route_roadblock_ids)
-    distances = abs(float(speed)) * future_times(num_steps, dt)
     chosen = graph.choose(ego_pose, route)
     if chosen is None:
         xy = np.stack([distances, np.zeros_like(distances)], axis=-1)
-        return xy, np.zeros(num_steps)
+        return xy, np.zeros(len(distances))
     lane, s0 = chosen
     path = graph.path(lane, route, s0 + float(distances[-1]) + 1.0)
     xy, heading = _sample_along(path, s0 + distances)
