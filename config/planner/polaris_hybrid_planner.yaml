@@ -10,6 +10,8 @@ polaris_hybrid_planner:
   map_refresh_distance: 20.0  # [m] also how far the ego may move before the drivable area is fetched again
   conversion: null            # ConversionConfig overrides, as polaris_planner
   ego_history_steps: null
-  agent_motion: predicted     # other agents move as the network's agent head predicts; or constant_velocity
+  agent_motion: constant_velocity  # other agents keep their velocity; or predicted (the network's agent head)
+  centerline_candidates: true # route-following candidates (IDM speed profiles + a stop) scored beside the modes
+  centerline: null            # CenterlineConfig overrides: speed_fractions, stop, default_speed_limit, ...
   probability_weight: 0.1     # choose by score + probability_weight * mode probability (0: score only)
   scoring: null               # ScoringConfig overrides: horizon_steps (40 = 4 s), ttc_probe_s, weights, ...

@@ -86,7 +86,7 @@ def test_the_top_mode_collides_so_the_hybrid_drives_the_safe_one(checkpoint, mon
     modes = [_straight(speed)] * 6
     modes[4] = _stop_within(10.0, speed)  # stops 10 m ahead, short of the vehicle's rear (17.75 m)
     logits = [3.0, 2.0, 1.5, 1.0, 0.0, 0.5]  # the stopping mode is the least likely
-    hybrid = _planner(PolarisHybridPlanner, checkpoint)
+    hybrid = _planner(PolarisHybridPlanner, checkpoint, centerline_candidates=False)
     pure = _planner(PolarisPlanner, checkpoint)
     _force_network(monkeypatch, hybrid, modes, logits)
     current = drive.ego(LAST)
@@ -107,7 +107,7 @@ def test_every_mode_leaves_the_road_so_it_brakes_along_the_best_path(checkpoint,
     radii = [15.0, 20.0, 25.0, 30.0, 35.0, 60.0]  # all turn left off the 6 m wide road within 4 s
     modes = [np.stack([r * np.sin(speed * T / r), r * (1 - np.cos(speed * T / r))], axis=1) for r in radii]
     # braking at 3 m/s^2 takes 10.7 m: along the widest turn the ego stays on the road, along the others not
-    hybrid = _planner(PolarisHybridPlanner, checkpoint, map_api=road_map(lane_width=6.0))
+    hybrid = _planner(PolarisHybridPlanner, checkpoint, map_api=road_map(lane_width=6.0), centerline_candidates=False)
     _force_network(monkeypatch, hybrid, modes, [2.0, 1.0, 0.5, 0.0, -0.5, -1.0])
     drive = Drive(speed=speed, agents=())
     current = drive.ego(LAST)
@@ -121,6 +121,24 @@ def test_every_mode_leaves_the_road_so_it_brakes_along_the_best_path(checkpoint,
     assert final[1] == pytest.approx(60.0 * (1 - np.cos(travelled / 60.0)), abs=0.05)  # on the curve, not straight
     report = hybrid.generate_planner_report()
     assert (report.driven_modes, report.driven_mode_ranks, report.braking_steps) == ([5.0], [5.0], [1.0])
+    assert report.centerline_steps == [0.0]
+
+
+def test_every_mode_leaves_the_road_so_it_drives_along_the_route_lane_with_centerline_candidates(checkpoint, monkeypatch):
+    speed = 8.0
+    radii = [15.0, 20.0, 25.0, 30.0, 35.0, 60.0]  # all turn left off the 6 m wide road within 4 s
+    modes = [np.stack([r * np.sin(speed * T / r), r * (1 - np.cos(speed * T / r))], axis=1) for r in radii]
+    hybrid = _planner(PolarisHybridPlanner, checkpoint, map_api=road_map(lane_width=6.0))
+    _force_network(monkeypatch, hybrid, modes, [2.0, 1.0, 0.5, 0.0, -0.5, -1.0])
+    drive = Drive(speed=speed, agents=())
+    current = drive.ego(LAST)
+    driven = _xy(hybrid.compute_trajectory(drive.planner_input(LAST))) - [current.rear_axle.x, current.rear_axle.y]
+    # not braking: a centerline candidate keeps going straight along the lane (the road's x axis)
+    np.testing.assert_allclose(driven[:, 1], 0.0, atol=0.05)
+    assert driven[-1, 0] > 8.0 * speed * 0.5
+    report = hybrid.generate_planner_report()
+    assert report.braking_steps == [0.0] and report.centerline_steps == [1.0]
+    assert report.driven_modes[0] >= 6 and report.driven_mode_ranks == [6.0]
 
 
 def test_without_a_drivable_area_it_drives_exactly_what_polaris_planner_drives(checkpoint, caplog):
@@ -152,10 +170,12 @@ def test_polaris_planner_drives_the_networks_top_mode_as_converted(checkpoint):
 
 def test_settings_survive_pickling_and_bad_ones_are_refused(checkpoint):
     planner = PolarisHybridPlanner(checkpoint_path=str(checkpoint), probability_weight=0.3,
-                                   agent_motion="constant_velocity", scoring={"horizon_steps": 30})
+                                   agent_motion="predicted", scoring={"horizon_steps": 30},
+                                   centerline_candidates=False, centerline={"speed_fractions": [0.4, 0.9]})
     restored = pickle.loads(pickle.dumps(planner))
     assert (restored.probability_weight, restored.agent_motion, restored.scoring.horizon_steps) == \
-        (0.3, "constant_velocity", 30)
+        (0.3, "predicted", 30)
+    assert not restored.centerline_candidates and restored.centerline.speed_fractions == (0.4, 0.9)
     with pytest.raises(ValueError, match="agent_motion"):
         PolarisHybridPlanner(checkpoint_path=str(checkpoint), agent_motion="teleport")
     with pytest.raises(ValueError, match="probability_weight"):
@@ -171,7 +191,8 @@ def test_the_config_builds_the_planner(checkpoint):
     config = OmegaConf.load(Path(__file__).parents[3] / "config" / "planner" / "polaris_hybrid_planner.yaml")
     config.polaris_hybrid_planner.checkpoint_path = str(checkpoint)
     planner = instantiate(config.polaris_hybrid_planner)
-    assert isinstance(planner, PolarisHybridPlanner) and planner.agent_motion == "predicted"
+    assert isinstance(planner, PolarisHybridPlanner) and planner.agent_motion == "constant_velocity"
+    assert planner.centerline_candidates and planner.centerline.speed_fractions == (0.5, 0.8, 1.0)
     assert planner.probability_weight == 0.1 and planner.scoring.horizon_steps == 40
 
 

@@ -9,6 +9,10 @@ features, network call and conversion (it is a `PolarisPlanner`); then per step:
    (or at constant velocity, `agent_motion: constant_velocity`);
 4. the best score wins, the network's probability weighted in (`probability_weight`,
    `scoring.selection.choose_mode`); when no mode is acceptable it brakes along the best one's path.
+With `centerline_candidates`, route-following candidates (`scoring.centerline`: the route lane's
+centerline driven with IDM speed profiles and a stop, as PDM-Closed proposes) join the six modes in
+steps 1-4 with probability 0, so a network mode wins every tie; the report says per step which kind
+was driven (`centerline_steps`), so the share of network-driven steps is known beside the score.
 A failure inside the scoring is logged and answered with the network's top mode, as `PolarisPlanner`
 would drive it; the report counts the modes driven, their network ranks and the scorer's time.
 """
@@ -46,7 +50,8 @@ from polaris_planner.nuplan.planning.simulation.planner.plan_kinematics import (
     plans_to_local,
 )
 from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion import local_plan_states, stopping_states
-from polaris_planner.scoring.scene import DrivableArea, EgoShape, agent_boxes, lane_points
+from polaris_planner.scoring.centerline import CenterlineConfig, centerline_candidates, route_path
+from polaris_planner.scoring.scene import AgentBoxes, DrivableArea, EgoShape, agent_boxes, lane_points
 from polaris_planner.scoring.score import ModeScores, ScoringConfig, score_modes
 from polaris_planner.scoring.selection import Choice, choose_mode, network_rank
 
@@ -60,13 +65,16 @@ DRIVABLE_LAYERS = (SemanticMapLayer.ROADBLOCK, SemanticMapLayer.ROADBLOCK_CONNEC
 
 @dataclass(frozen=True)
 class PolarisHybridPlannerReport(PolarisPlannerReport):
-    """Per scored step: the mode driven (network index), its network rank (0: the top mode), the
-    scorer's time (conversion of all modes, tracking and scoring) and 1.0 where it braked."""
+    """Per scored step: the candidate driven (0-5: the network's mode index; 6 on: a centerline
+    candidate), its network rank (0: the top mode; 6 for a centerline candidate, probability 0), the
+    scorer's time (building and converting all candidates, tracking and scoring), 1.0 where it braked
+    and 1.0 where a centerline candidate (or braking along its path) was driven."""
 
     driven_modes: List[float]
     driven_mode_ranks: List[float]
     scoring_runtimes: List[float]
     braking_steps: List[float]
+    centerline_steps: List[float]
 
 
 @dataclass(frozen=True)
@@ -110,9 +118,11 @@ class PolarisHybridPlanner(PolarisPlanner):
     """See the module docstring. `scoring`: `ScoringConfig` overrides; the rest as `PolarisPlanner`."""
 
     def __init__(self, scoring: Optional[Dict[str, Any]] = None, probability_weight: float = 0.1,
-                 agent_motion: str = "predicted", **planner_arguments: Any) -> None:
+                 agent_motion: str = "constant_velocity", centerline_candidates: bool = True,
+                 centerline: Optional[Dict[str, Any]] = None, **planner_arguments: Any) -> None:
         self._hybrid_arguments = dict(scoring=dict(scoring or {}), probability_weight=probability_weight,
-                                      agent_motion=agent_motion)
+                                      agent_motion=agent_motion, centerline_candidates=bool(centerline_candidates),
+                                      centerline=dict(centerline or {}))
         super().__init__(**planner_arguments)
 
     def _configure(self, arguments: Dict[str, Any]) -> None:
@@ -133,6 +143,12 @@ class PolarisHybridPlanner(PolarisPlanner):
         self.scoring = ScoringConfig(**scoring)
         self.probability_weight = float(hybrid["probability_weight"])
         self.agent_motion = hybrid["agent_motion"]
+        # absent from planners pickled before centerline candidates existed: they had none
+        self.centerline_candidates = bool(hybrid.get("centerline_candidates", False))
+        centerline = dict(hybrid.get("centerline", {}))
+        if "speed_fractions" in centerline:
+            centerline["speed_fractions"] = tuple(centerline["speed_fractions"])
+        self.centerline = CenterlineConfig(**centerline)
         self._drivable = self._new_drivable_cache()
         self._tracker: Optional[Tuple[float, TrackerModel]] = None  # (wheel base, model)
 
@@ -149,6 +165,7 @@ class PolarisHybridPlanner(PolarisPlanner):
         self._driven_ranks: List[float] = []
         self._scoring_runtimes: List[float] = []
         self._braking_steps: List[float] = []
+        self._centerline_steps: List[float] = []
         self._scoring_failures = 0
 
     def _read_output(self, output: PolarisOutput) -> NetworkModes:
@@ -165,28 +182,49 @@ class PolarisHybridPlanner(PolarisPlanner):
             raise NonFiniteTrajectoryError(f"all {len(network.modes)} modes have non-finite positions")
         indices = np.flatnonzero(finite)
         plans = dict(zip(indices.tolist(), plans_to_local(network.modes[indices], self.conversion)))
+        modes = len(network.probabilities)
         try:
-            choice = self._choose(indices, plans, network, sample, current)
+            if self.centerline_candidates:
+                extra = plans_to_local(self._centerline_positions(sample, network, current), self.conversion)
+                plans.update({modes + j: plan for j, plan in enumerate(extra)})
+            choice = self._choose(plans, network, sample, current)
         except Exception as error:  # the scorer must never take the planner down: drive the top mode
             self._scoring_failures += 1
             logger.warning("PolarisHybridPlanner: scoring failed (%s: %s); driving the network's top mode",
                            type(error).__name__, error, exc_info=self._scoring_failures == 1)
             choice = Choice(index=int(indices[np.argmax(network.probabilities[indices])]), acceptable=True)
         self._driven_modes.append(float(choice.index))
-        self._driven_ranks.append(float(network_rank(network.probabilities, choice.index)))
+        self._driven_ranks.append(float(network_rank(_padded(network.probabilities, max(plans) + 1), choice.index)))
         self._braking_steps.append(0.0 if choice.acceptable else 1.0)
+        self._centerline_steps.append(1.0 if choice.index >= modes else 0.0)
         self._scoring_runtimes.append(time.perf_counter() - started)
         plan = plans[choice.index]
         if choice.acceptable:
             return local_plan_states(plan, count, current, self.conversion)
         return stopping_states(current, count, self.conversion, along=plan)
 
-    def _choose(self, indices: np.ndarray, plans: Dict[int, Optional[LocalPlan]], network: NetworkModes,
-                sample: PolarisSample, current: EgoState) -> Choice:
-        """The best acceptable mode; when there is none, the mode whose path is best to brake along
+    def _centerline_positions(self, sample: PolarisSample, network: NetworkModes, current: EgoState) -> np.ndarray:
+        """The centerline candidates' rear-axle positions (J, F, 2), ego frame, the agents moving as the
+        scorer moves them."""
+        count, dt = network.modes.shape[1], self.conversion.step_s
+        speed = current.dynamic_car_state.rear_axle_velocity_2d.x
+        vehicle = current.car_footprint.vehicle_parameters
+        path = route_path(sample, speed, count * dt, self.centerline)
+        return centerline_candidates(path, self._agent_boxes(sample, network, count + 1, dt),
+                                     EgoShape(vehicle.length, vehicle.width, vehicle.rear_axle_to_center),
+                                     speed, dt, count, self.centerline)
+
+    def _agent_boxes(self, sample: PolarisSample, network: NetworkModes, steps: int, dt: float) -> AgentBoxes:
+        return agent_boxes(sample, network.agents if self.agent_motion == "predicted" else None, steps, dt)
+
+    def _choose(self, plans: Dict[int, Optional[LocalPlan]], network: NetworkModes, sample: PolarisSample,
+                current: EgoState) -> Choice:
+        """The best acceptable candidate (`plans`: by candidate index; centerline candidates after the
+        network's modes, probability 0); when there is none, the one whose path is best to brake along
         (braking along each path is scored the same way): `acceptable` is then False."""
         count = network.modes.shape[1]
-        probabilities = network.probabilities[indices]
+        indices = np.array(sorted(plans))
+        probabilities = _padded(network.probabilities, int(indices[-1]) + 1)[indices]
         references = np.stack([_reference(local_poses(plans[i], count)) for i in indices])
         choice = choose_mode(self.score_references(references, network, sample, current), probabilities,
                              self.probability_weight)
@@ -209,8 +247,7 @@ class PolarisHybridPlanner(PolarisPlanner):
         initial = InitialMotion(speed=dynamics.rear_axle_velocity_2d.x, acceleration=dynamics.rear_axle_acceleration_2d.x,
                                 steering_angle=current.tire_steering_angle, yaw_rate=dynamics.angular_velocity)
         rollouts = simulate_tracking(references, initial, steps, self._tracker_model(vehicle))
-        agents = agent_boxes(sample, network.agents if self.agent_motion == "predicted" else None, steps + 1,
-                             rollouts.dt)
+        agents = self._agent_boxes(sample, network, steps + 1, rollouts.dt)
         axle = current.rear_axle
         drivable = self._drivable.around(self._initialization.map_api, np.array([axle.x, axle.y, axle.heading]))
         shape = EgoShape(vehicle.length, vehicle.width, vehicle.rear_axle_to_center)
@@ -227,6 +264,7 @@ class PolarisHybridPlanner(PolarisPlanner):
             **{name: getattr(base, name) for name in PolarisPlannerReport.__dataclass_fields__},
             driven_modes=list(self._driven_modes), driven_mode_ranks=list(self._driven_ranks),
             scoring_runtimes=list(self._scoring_runtimes), braking_steps=list(self._braking_steps),
+            centerline_steps=list(self._centerline_steps),
         )
         if clear_stats:
             self._compute_trajectory_runtimes = []
@@ -237,6 +275,11 @@ class PolarisHybridPlanner(PolarisPlanner):
     def scoring_failures(self) -> int:
         """Steps since the last report whose scoring failed (the top mode was driven)."""
         return self._scoring_failures
+
+
+def _padded(probabilities: np.ndarray, count: int) -> np.ndarray:
+    """The network's mode probabilities followed by zeros for the candidates it did not propose."""
+    return np.concatenate([probabilities, np.zeros(count - len(probabilities))])
 
 
 def _reference(poses: np.ndarray) -> np.ndarray:
