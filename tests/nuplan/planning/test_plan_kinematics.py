@@ -127,3 +127,14 @@ def test_braking_along_a_plan_follows_its_path_and_goes_straight_past_its_end():
     short = plan_to_local(np.stack([0.05 * T, np.zeros(F)], axis=1), RAW)  # 4 m of path, 13.5 m of braking
     local, _ = braking_poses(9.0, F, RAW, along=short)
     assert local[-1, 0] == pytest.approx(13.5) and np.abs(local[:, 1]).max() < 1e-9
+
+
+def test_forward_only_keeps_a_forward_path_as_it_is_and_holds_each_backward_point():
+    """The vectorised shortcut (every step long enough and turning less than 90 degrees) returns the
+    same points as the step-by-step rule; a path that breaks either condition takes the rule."""
+    turn = np.stack([20.0 * np.sin(0.4 * T), 20.0 * (1 - np.cos(0.4 * T))], axis=1)  # 8 m/s on a 20 m radius
+    np.testing.assert_array_equal(forward_only(turn, 0.1), turn)
+    short = np.array([[0.05, 0.0], [-0.01, 0.0], [0.2, 0.0]])  # a step below the span, then one back
+    np.testing.assert_array_equal(forward_only(short, 0.1), [[0.05, 0.0], [0.05, 0.0], [0.2, 0.0]])
+    hook = np.array([[1.0, 0.0], [1.5, 1.0], [0.8, 1.1]])  # the last step turns back by more than 90 degrees
+    np.testing.assert_array_equal(forward_only(hook, 0.1), [[1.0, 0.0], [1.5, 1.0], [1.5, 1.0]])

@@ -85,6 +85,8 @@ def forward_only(xy: np.ndarray, min_span: float) -> np.ndarray:
     The direction starts along the ego's heading (ego frame: +x) and follows chords of at least
     `min_span` metres, so a real turn (even a U-turn, in small steps) is kept.
     """
+    if _moves_forward_throughout(xy, min_span):
+        return xy.copy()  # what the loop below returns for such a path, without a Python step per point
     out = np.empty_like(xy)
     previous = np.zeros(2)
     direction = np.array([1.0, 0.0])
@@ -97,6 +99,15 @@ def forward_only(xy: np.ndarray, min_span: float) -> np.ndarray:
             previous = point
         out[index] = previous
     return out
+
+
+def _moves_forward_throughout(xy: np.ndarray, min_span: float) -> bool:
+    """Whether every step of the path is at least `min_span` long and turns less than 90 degrees from
+    the one before (the first from +x): then `forward_only` keeps every point as it is."""
+    steps = np.diff(np.vstack([np.zeros((1, 2)), xy]), axis=0)
+    before = np.vstack([[1.0, 0.0], steps[:-1]])
+    return bool(np.all(np.hypot(steps[:, 0], steps[:, 1]) >= min_span)
+                and np.all(steps[:, 0] * before[:, 0] + steps[:, 1] * before[:, 1] > 0.0))
 
 
 def plan_to_local(xy: np.ndarray, config: ConversionConfig = ConversionConfig()) -> Optional[LocalPlan]:
