@@ -118,16 +118,20 @@ class LaneGraph:
         return self._closest(on_route, ego_pose) or self._closest(range(len(self.lanes)), ego_pose)
 
     def _closest(self, candidates: Iterable[int], ego_pose: np.ndarray) -> Optional[Tuple[int, float]]:
-        best: Optional[Tuple[float, int, float]] = None
+        ranked = self.ranked(candidates, ego_pose)
+        return None if not ranked else (ranked[0][1], ranked[0][2])
+
+    def ranked(self, candidates: Iterable[int], ego_pose: np.ndarray) -> List[Tuple[float, int, float, float]]:
+        """(cost, lane index, the ego's arc length along it, its distance to it) of every candidate lane
+        within the heading limit, cheapest first (cost: distance + heading penalty)."""
+        ranked = []
         for i in candidates:
             dist, s, heading = _project(self.lanes[i].centerline, ego_pose[:2])
             diff = abs(float(wrap_angle(np.float64(heading - ego_pose[2]))))
             if diff > self.config.max_heading_difference_rad:
                 continue
-            cost = dist + self.config.heading_penalty_m_per_rad * diff
-            if best is None or cost < best[0]:
-                best = (cost, i, s)
-        return None if best is None else (best[1], best[2])
+            ranked.append((dist + self.config.heading_penalty_m_per_rad * diff, i, s, dist))
+        return sorted(ranked, key=lambda entry: entry[0])
 
     def path(self, start: int, route: Set[str], min_length: float) -> np.ndarray:
         """Centerline of lane `start` followed by successors (route ones first) until `min_length`."""
@@ -201,11 +205,22 @@ def along_route(graph: LaneGraph, route_roadblock_ids: Sequence[str], ego_pose: 
     if chosen is None:
         xy = np.stack([distances, np.zeros_like(distances)], axis=-1)
         return xy, np.zeros(len(distances))
-    lane, s0 = chosen
+    return along_lane(graph, chosen[0], chosen[1], route, ego_pose, distances)
+
+
+def along_lane(graph: LaneGraph, lane: int, s0: float, route: Set[str], ego_pose: np.ndarray,
+               distances: np.ndarray) -> Trajectory:
+    """`along_route` from arc length `s0` of a given lane of the graph."""
     path = graph.path(lane, route, s0 + float(distances[-1]) + 1.0)
     xy, heading = _sample_along(path, s0 + distances)
-    local = pose_to_local(np.concatenate([xy, heading[:, None]], axis=-1), ego_pose)
+    local = pose_to_local(np.concatenate([xy, heading[:, None]], axis=-1), np.asarray(ego_pose, dtype=np.float64))
     return local[:, :2], local[:, 2]
+
+
+def reach(graph: LaneGraph, lane: int, s0: float, route: Set[str], min_length: float) -> float:
+    """How far (m) the lane and its successors (route ones first) go on from arc length `s0`, up to
+    about `min_length` (where `LaneGraph.path` stops adding lanes)."""
+    return float(_cumulative_length(graph.path(lane, route, s0 + min_length))[-1]) - s0
 
 
 def lane_following_from_snapshot(

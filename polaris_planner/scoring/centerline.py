@@ -15,9 +15,10 @@ from typing import Tuple
 import numpy as np
 
 from polaris_planner.contract import MapElementType, PolarisSample, TrafficLightState
-from polaris_planner.evaluation.baselines import LaneFollowingConfig, LaneGraph, along_route
+from polaris_planner.evaluation.baselines import LaneFollowingConfig, LaneGraph, along_lane, reach
 from polaris_planner.features.snapshot import MapElement
 from polaris_planner.scoring.scene import AgentBoxes, EgoShape
+from polaris_planner.worlds.geometry import smoothstep5
 
 ROUTE = "route"  # the roadblock id given to the sample's route lanes (the sample keeps only a flag)
 
@@ -39,6 +40,12 @@ class CenterlineConfig:
     path_spacing: float = 1.0  # m between the samples the agents are projected onto
     successor_gap: float = 1.0  # m between one lane segment's end and the next one's start
     projection_stride: int = 5  # agents are projected onto the path every this many steps, interpolated between
+    # where the ego's lane ends before the path's length (a merge), the path changes to a route lane
+    # beside it (centre within `lane_change_reach`) that goes on, over `lane_change_s` x speed (at
+    # least `min_lane_change` m, at most the ego's lane's remaining length)
+    lane_change_reach: float = 4.5
+    lane_change_s: float = 3.0
+    min_lane_change: float = 15.0
 
     def __post_init__(self) -> None:
         if not all(f > 0 for f in self.speed_fractions):
@@ -88,8 +95,36 @@ def route_path(sample: PolarisSample, speed: float, horizon_s: float,
     limit = _speed_limit_here(sample, lanes, config.default_speed_limit)
     length = max(speed, max(config.speed_fractions) * limit) * horizon_s + 0.5 * config.max_acceleration * horizon_s**2
     arc = np.arange(int(np.ceil(length / config.path_spacing)) + 2) * config.path_spacing
-    xy, heading = along_route(graph, [ROUTE], np.zeros(3), arc)
+    xy, heading = _lane_path(graph, speed, arc, config)
     return RoutePath(xy, heading, config.path_spacing, limit, _red_stops(sample, lanes, xy, config))
+
+
+def _lane_path(graph: LaneGraph, speed: float, arc: np.ndarray, config: CenterlineConfig) -> Tuple[np.ndarray, np.ndarray]:
+    """Positions and headings at the arc lengths along the ego's lane (straight ahead without one),
+    blended into a neighbouring route lane where the ego's lane ends first (`lane_change_reach`)."""
+    origin, route = np.zeros(3), {ROUTE}
+    ranked = graph.ranked(range(len(graph.lanes)), origin)
+    if not ranked:
+        return np.stack([arc, np.zeros_like(arc)], axis=-1), np.zeros(len(arc))
+    _, lane, s0, _ = ranked[0]
+    own = along_lane(graph, lane, s0, route, origin, arc)
+    needed = float(arc[-1])
+    own_reach = reach(graph, lane, s0, route, needed)
+    if own_reach >= needed:
+        return own
+    reaches = [(reach(graph, i, s, route, needed), i, s) for _, i, s, distance in ranked[1:]
+               if distance <= config.lane_change_reach]
+    further = [entry for entry in reaches if entry[0] > own_reach + config.min_lane_change]
+    if not further:
+        return own
+    _, other, s_other = further[0]  # the cheapest of those that go on
+    target = along_lane(graph, other, s_other, route, origin, arc)
+    span = float(np.clip(config.lane_change_s * speed, config.min_lane_change, max(own_reach, config.min_lane_change)))
+    weight = smoothstep5(arc / span)
+    xy = (1.0 - weight[:, None]) * own[0] + weight[:, None] * target[0]
+    step = np.diff(xy, axis=0)
+    heading = np.append(np.arctan2(step[:, 1], step[:, 0]), np.arctan2(step[-1, 1], step[-1, 0]))
+    return xy, heading
 
 
 def _speed_limit_here(sample: PolarisSample, lanes: np.ndarray, default: float) -> float:

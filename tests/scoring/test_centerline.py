@@ -15,12 +15,15 @@ SHAPE = EgoShape(length=5.0, width=2.0, rear_axle_to_center=1.5)  # the front is
 CONFIG = CenterlineConfig(speed_fractions=(0.5, 1.0), stop=True)
 
 
-def road_sample(limit: float = 10.0, red_connector_from: float | None = None, route_y: float = 0.0):
+def road_sample(limit: float = 10.0, red_connector_from: float | None = None, route_y: float = 0.0,
+                merge_at: float | None = None):
     """Lanes along +x in 20 m segments: the route lane at y = `route_y` from x = -20 to 180, and a
-    parallel lane 3.5 m left of it off the route; optionally the route's segment from
-    `red_connector_from` is a red-lit lane connector."""
+    parallel lane 3.5 m left of it, off the route or (`merge_at`) on it, the route lane then ending
+    at x = `merge_at`; optionally the route's segment from `red_connector_from` is a red-lit lane
+    connector."""
     starts = np.arange(-20.0, 180.0, 20.0)
-    rows = [(x0, route_y, True) for x0 in starts] + [(x0, route_y + 3.5, False) for x0 in starts]
+    own = starts if merge_at is None else starts[starts < merge_at]
+    rows = [(x0, route_y, True) for x0 in own] + [(x0, route_y + 3.5, merge_at is not None) for x0 in starts]
     sample = empty_sample(num_agents=1, num_map=len(rows), history=3, future=STEPS, points=20)
     for i, (x0, y, on_route) in enumerate(rows):
         sample.map_points_xy[i] = np.stack([np.linspace(x0, x0 + 20.0, 20), np.full(20, y)], axis=1)
@@ -71,6 +74,18 @@ def test_it_follows_the_route_lane_not_the_nearer_lane_off_the_route():
     path, xy = candidates(road_sample(route_y=-3.5), NOBODY, speed=5.0)
     assert path.xy[0, 1] == pytest.approx(-3.5)
     np.testing.assert_allclose(xy[:, 10:, 1], -3.5, atol=1e-9)
+
+
+def test_where_the_route_lane_ends_the_path_changes_into_the_lane_beside_it_before_the_end():
+    path, xy = candidates(road_sample(merge_at=40.0), NOBODY, speed=8.0)
+    arc = np.arange(len(path.xy)) * path.spacing
+    # still on its own lane at first, then blended over 3 s x 8 m/s = 24 m into the lane 3.5 m left
+    assert path.xy[0, 1] == pytest.approx(0.0, abs=1e-9) and path.xy[-1, 1] == pytest.approx(3.5, abs=1e-6)
+    np.testing.assert_allclose(path.xy[arc >= 24.0, 1], 3.5, atol=1e-3)
+    assert 0.0 < path.xy[arc == 12.0, 1][0] < 3.5 and np.all(np.diff(path.xy[:, 1]) >= -1e-9)
+    # where its own lane goes on, the path stays in it (the route lane beside it is no reason to change)
+    straight, _ = candidates(road_sample(merge_at=500.0), NOBODY, speed=8.0)
+    np.testing.assert_allclose(straight.xy[:, 1], 0.0, atol=1e-9)
 
 
 def test_behind_a_standing_vehicle_every_candidate_stops_short_of_it():
