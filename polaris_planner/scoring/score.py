@@ -37,7 +37,13 @@ class ScoringConfig:
     min_progress: float = 2.0  # m; below it progress ratios are 1
     making_progress_ratio: float = 0.2
     lane_reach: float = 5.0  # ours: m from a lane point within which the ego counts as on that lane
+    # ours: m the ego's centre may stand off its lane's centerline and still be within that lane (a 3.5 m
+    # lane, a 2.3 m wide ego); a side contact is at fault only outside (the devkit: in several lanes)
+    in_lane_offset: float = 0.6
+    rear_angle_deg: float = 150.0  # an agent this far round from the ego's heading is behind it
+    bumper_depth: float = 0.01  # m: the ego's front bumper as a box this deep
     ttc_bound_s: float = 0.95
+    ttc_ahead_angle_deg: float = 30.0  # agents this close to the ego's heading count for TTC (any not behind it off its lane)
     ttc_probe_s: Tuple[float, ...] = (0.3, 0.6, 0.9)  # ours: constant-velocity look-ahead probes within the bound
     speed_tolerance: float = 2.23  # m/s over which the violation integral is normalised per second
     max_lon_accel: float = 2.40
@@ -77,7 +83,9 @@ def score_modes(ego: EgoRollouts, shape: EgoShape, agents: AgentBoxes, lanes: La
                        ego.y + shape.rear_axle_to_center * np.sin(ego.heading)], axis=-1)  # (K, S, 2)
     corners = box_corners(centre, ego.heading, shape.length, shape.width)  # (K, S, 4, 2)
     agents = _within_reach(agents, centre, ego, shape, config)
-    collision, collision_step = _collisions(ego, centre, corners, agents, config)
+    nearest, near, route_nearest, route_near = _nearest_lane_points(centre, lanes, config.lane_reach)
+    in_lane = _within_lane(centre, lanes, nearest, near, config)
+    collision, collision_step = _collisions(ego, centre, shape, corners, agents, in_lane, config)
     distance = drivable.outside_distance(corners).max(axis=-1)  # (K, S)
     # where the ego already stands outside, only going further out counts (no plan can undo the present)
     limit = np.where(distance[:, :1] < config.drivable_tolerance, config.drivable_tolerance,
@@ -85,7 +93,6 @@ def score_modes(ego: EgoRollouts, shape: EgoShape, agents: AgentBoxes, lanes: La
     outside = distance >= limit
     drivable_ok = ~outside.any(axis=1)
     drivable_step = np.where(drivable_ok, ego.steps, outside.argmax(axis=1))
-    nearest, near, route_nearest, route_near = _nearest_lane_points(centre, lanes, config.lane_reach)
     direction = _direction_multiplier(_progress_along(centre, lanes.direction, nearest, near), ego.dt, config)
     # metres along the route's lanes (along any lane where no route lane is in view)
     route_progress = _progress_along(centre, lanes.direction, route_nearest, route_near).sum(axis=1)
@@ -96,7 +103,7 @@ def score_modes(ego: EgoRollouts, shape: EgoShape, agents: AgentBoxes, lanes: La
         making = (progress >= config.making_progress_ratio).astype(float)
     else:
         progress, making = np.ones(len(route_progress)), np.ones(len(route_progress))
-    ttc = _ttc_ok(ego, centre, agents, shape, config).astype(float)
+    ttc = _ttc_ok(ego, centre, agents, shape, in_lane, config).astype(float)
     speed = _speed_limit_score(ego, lanes, nearest, near, config)
     comfort = _comfortable(ego, config).astype(float)
     w = np.asarray(config.weights)
@@ -125,13 +132,26 @@ def _within_reach(agents: AgentBoxes, centre: np.ndarray, ego: EgoRollouts, shap
                       agents.static_object[keep])
 
 
-def _collisions(ego: EgoRollouts, centre: np.ndarray, corners: np.ndarray, agents: AgentBoxes,
-                config: ScoringConfig) -> Tuple[np.ndarray, np.ndarray]:
+def _within_lane(centre: np.ndarray, lanes: LanePoints, nearest: np.ndarray, near: np.ndarray,
+                 config: ScoringConfig) -> np.ndarray:
+    """Whether the ego's centre (K, S) stands within `in_lane_offset` of its nearest lane's centerline."""
+    if len(lanes.xy) == 0:
+        return np.zeros(centre.shape[:-1], dtype=bool)
+    delta = centre - lanes.xy[nearest]
+    direction = lanes.direction[nearest]
+    offset = np.abs(direction[..., 0] * delta[..., 1] - direction[..., 1] * delta[..., 0])
+    return near & (offset <= config.in_lane_offset)
+
+
+def _collisions(ego: EgoRollouts, centre: np.ndarray, shape: EgoShape, corners: np.ndarray, agents: AgentBoxes,
+                in_lane: np.ndarray, config: ScoringConfig) -> Tuple[np.ndarray, np.ndarray]:
     """Collision multiplier (K,) and the step of the first at-fault contact with a non-static agent.
 
     Each agent counts once, at its first contact (as the devkit counts each track's collision once).
-    Agents that already overlap the ego now are left out (no plan can avoid them). At fault: the ego
-    moves and the agent is ahead of its rear axle, or the agent stands still.
+    Agents that already overlap the ego now are left out (no plan can avoid them). At fault, as the
+    devkit classifies a contact: the ego moves, and the agent stands still, or it is not behind the ego
+    (within `rear_angle_deg` of its heading, seen from the rear axle) and either touches the ego's front
+    bumper or touches its side while the ego is not within its lane (`in_lane`, (K, S)).
     """
     count = ego.x.shape[0]
     if agents.count == 0:
@@ -139,14 +159,22 @@ def _collisions(ego: EgoRollouts, centre: np.ndarray, corners: np.ndarray, agent
     agent_corners = box_corners(agents.xy, agents.heading, agents.length[:, None], agents.width[:, None])  # (N, S, 4, 2)
     overlap = boxes_overlap(corners[:, None], agent_corners[None])  # (K, N, S)
     overlap &= ~overlap[:, :, :1]
-    relative = to_frame(agents.xy[None], np.stack([ego.x, ego.y], axis=-1)[:, None], ego.heading[:, None])
-    ahead = relative[..., 0] > 0.0  # (K, N, S) in front of the rear axle
-    agent_speed = np.linalg.norm(np.gradient(agents.xy, ego.dt, axis=1), axis=-1)  # (N, S)
-    standing = agent_speed[None] < config.stopped_speed
-    moving = ego.speed[:, None] > config.stopped_speed
     first = overlap.argmax(axis=2)  # (K, N) first contact
-    blame = np.take_along_axis(moving & (ahead | standing), first[..., None], axis=2)[..., 0]
-    at_fault = overlap.any(axis=2) & blame  # (K, N)
+    tracks = np.arange(agents.count)[None]
+    ego_xy = np.stack([np.take_along_axis(ego.x, first, axis=1), np.take_along_axis(ego.y, first, axis=1)], axis=-1)
+    heading = np.take_along_axis(ego.heading, first, axis=1)
+    agent_xy = agents.xy[tracks, first]  # (K, N, 2)
+    relative = to_frame(agent_xy, ego_xy, heading)
+    behind = np.abs(np.arctan2(relative[..., 1], relative[..., 0])) > np.deg2rad(config.rear_angle_deg)
+    bumper_centre = np.take_along_axis(centre, first[..., None], axis=1) \
+        + (0.5 * (shape.length - config.bumper_depth)) * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    bumper = box_corners(bumper_centre, heading, config.bumper_depth, shape.width)
+    front = boxes_overlap(bumper, agent_corners[tracks, first])
+    agent_speed = np.linalg.norm(np.gradient(agents.xy, ego.dt, axis=1), axis=-1)  # (N, S)
+    standing = agent_speed[tracks, first] < config.stopped_speed
+    moving = np.take_along_axis(ego.speed, first, axis=1) > config.stopped_speed
+    side_at_fault = ~np.take_along_axis(in_lane, first, axis=1)
+    at_fault = overlap.any(axis=2) & moving & (standing | (~behind & (front | side_at_fault)))  # (K, N)
     hard = at_fault & ~agents.static_object[None]
     soft = (at_fault & agents.static_object[None]).any(axis=1)
     hard_any = hard.any(axis=1)
@@ -189,17 +217,22 @@ def _direction_multiplier(along: np.ndarray, dt: float, config: ScoringConfig) -
     return np.where(backwards < config.direction_full, 1.0, np.where(backwards < config.direction_half, 0.5, 0.0))
 
 
-def _ttc_ok(ego: EgoRollouts, centre: np.ndarray, agents: AgentBoxes, shape: EgoShape,
+def _ttc_ok(ego: EgoRollouts, centre: np.ndarray, agents: AgentBoxes, shape: EgoShape, in_lane: np.ndarray,
             config: ScoringConfig) -> np.ndarray:
     """Whether no step brings the moving ego, projected at constant velocity for up to the TTC bound,
-    into an agent ahead of its rear axle projected the same way (K,)."""
+    into an agent projected the same way (K,). The agents that count are the devkit's: those within
+    `ttc_ahead_angle_deg` of the ego's heading seen from its rear axle and, while the ego is not within
+    its lane, any that is not behind it (the devkit adds intersections, which the lanes do not mark)."""
     count = ego.x.shape[0]
     if agents.count == 0:
         return np.ones(count, dtype=bool)
     agent_velocity = np.gradient(agents.xy, ego.dt, axis=1)  # (N, S, 2)
     forward = np.stack([np.cos(ego.heading), np.sin(ego.heading)], axis=-1)
     relative = to_frame(agents.xy[None], np.stack([ego.x, ego.y], axis=-1)[:, None], ego.heading[:, None])
-    relevant = (relative[..., 0] > 0.0) & (ego.speed[:, None] > config.stopped_speed)  # (K, N, S)
+    angle = np.abs(np.arctan2(relative[..., 1], relative[..., 0]))
+    cone = (angle < np.deg2rad(config.ttc_ahead_angle_deg)) \
+        | (~in_lane[:, None] & (angle <= np.deg2rad(config.rear_angle_deg)))
+    relevant = cone & (ego.speed[:, None] > config.stopped_speed)  # (K, N, S)
     agent_now = box_corners(agents.xy, agents.heading, agents.length[:, None], agents.width[:, None])
     ego_now = box_corners(centre, ego.heading, shape.length, shape.width)
     already = boxes_overlap(ego_now[:, None, :1], agent_now[None, :, :1])  # (K, N, 1): overlapping now

@@ -77,6 +77,49 @@ def test_being_hit_from_behind_is_not_at_fault():
     assert scores.collision[0] == 1.0
 
 
+def side_swiper(ego_speed: float) -> AgentBoxes:
+    """A 4 m x 2 m vehicle level with the ego's centre, 3 m to its left, closing in at 0.5 m/s: its side
+    touches the ego's (2 m wide) after 2 s."""
+    t = np.arange(STEPS) * DT
+    xy = np.stack([1.5 + ego_speed * t, 3.0 - 0.5 * t], axis=1)[None]
+    return AgentBoxes(xy=xy, heading=np.zeros((1, STEPS)), length=np.array([4.0]), width=np.array([2.0]),
+                      static_object=np.array([False]))
+
+
+def test_a_side_contact_is_at_fault_only_where_the_ego_is_not_within_its_lane():
+    in_lane = score_modes(straight([5.0]), SHAPE, side_swiper(5.0), lane(), ROAD)
+    assert in_lane.collision[0] == 1.0  # the devkit's lateral collision, ego in its lane: not at fault
+    shifted = lane()
+    off_lane = LanePoints(shifted.xy - [0.0, 1.0], shifted.direction, shifted.speed_limit, shifted.on_route)
+    out = score_modes(straight([5.0]), SHAPE, side_swiper(5.0), off_lane, ROAD)  # 1 m off its lane's centre
+    assert out.collision[0] == 0.0 and out.first_failure[0] == 20  # the sides meet after 2 s (step 20)
+
+
+def test_a_head_on_contact_at_the_front_bumper_is_at_fault():
+    # an oncoming vehicle in the ego's lane, 30 m ahead, at 5 m/s: the front bumpers meet
+    t = np.arange(STEPS) * DT
+    oncoming = AgentBoxes(xy=np.stack([30.0 - 5.0 * t, np.zeros(STEPS)], axis=1)[None], heading=np.full((1, STEPS), np.pi),
+                          length=np.array([4.0]), width=np.array([2.0]), static_object=np.array([False]))
+    scores = score_modes(straight([5.0]), SHAPE, oncoming, lane(), ROAD)
+    # the ego's front (rear axle + 4 m) meets the agent's front (x = 28 - 5 t) when 5 t + 4 = 28 - 5 t: 2.4 s
+    assert scores.collision[0] == 0.0 and scores.first_failure[0] == 24
+
+
+def test_ttc_counts_an_agent_beside_the_ego_only_where_the_ego_is_not_within_its_lane():
+    # level with the ego (its centre 2 m ahead of the ego's, 3.5 m ahead of the rear axle), moving
+    # along with it and closing in sideways at 2 m/s for 0.5 s: its projection at 0.3 s reaches the ego,
+    # but it stays more than 30 degrees off the ego's heading (35-45) and never touches it
+    t = np.arange(STEPS) * DT
+    xy = np.stack([3.5 + 5.0 * t, np.maximum(3.5 - 2.0 * t, 2.5)], axis=1)[None]
+    beside = AgentBoxes(xy=xy, heading=np.zeros((1, STEPS)), length=np.array([4.0]), width=np.array([2.0]),
+                        static_object=np.array([False]))
+    in_lane = score_modes(straight([5.0]), SHAPE, beside, lane(), ROAD)
+    assert (in_lane.ttc[0], in_lane.collision[0]) == (1.0, 1.0)
+    shifted = lane()
+    off_lane = LanePoints(shifted.xy - [0.0, 1.0], shifted.direction, shifted.speed_limit, shifted.on_route)
+    assert score_modes(straight([5.0]), SHAPE, beside, off_lane, ROAD).ttc[0] == 0.0
+
+
 @pytest.mark.parametrize("gap, ttc", [(9.0, 0.0), (12.0, 1.0)])
 def test_time_to_collision_uses_constant_velocity_probes(gap, ttc):
     # the ego at 8 m/s closes on an agent at 6 m/s by 2 m/s: from a 9 m gap 1 m is left after 4 s, and
