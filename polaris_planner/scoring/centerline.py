@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Tuple
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from polaris_planner.contract import MapElementType, PolarisSample, TrafficLightState
 from polaris_planner.evaluation.baselines import LaneFollowingConfig, LaneGraph, along_lane, reach
@@ -40,6 +41,7 @@ class CenterlineConfig:
     path_spacing: float = 1.0  # m between the samples the agents are projected onto
     successor_gap: float = 1.0  # m between one lane segment's end and the next one's start
     projection_stride: int = 5  # agents are projected onto the path every this many steps, interpolated between
+    idm_update_steps: int = 2  # IDM's acceleration is evaluated every this many steps and held between
     # where the ego's lane ends before the path's length (a merge), the path changes to a route lane
     # beside it (centre within `lane_change_reach`) that goes on, over `lane_change_s` x speed (at
     # least `min_lane_change` m, at most the ego's lane's remaining length)
@@ -50,6 +52,8 @@ class CenterlineConfig:
     def __post_init__(self) -> None:
         if not all(f > 0 for f in self.speed_fractions):
             raise ValueError(f"CenterlineConfig.speed_fractions must all be > 0, got {self.speed_fractions}")
+        if self.projection_stride < 1 or self.idm_update_steps < 1:
+            raise ValueError("CenterlineConfig.projection_stride and idm_update_steps must be >= 1")
         for name in ("default_speed_limit", "max_acceleration", "comfortable_deceleration", "max_deceleration",
                      "path_spacing"):
             if not getattr(self, name) > 0:
@@ -174,9 +178,8 @@ def _project(path: RoutePath, agents: AgentBoxes, ego: EgoShape, states: np.ndar
     """At the given states (N, len(states)): centre and back arc length, lateral offset and the largest
     offset at which the agent still touches the ego's lane (inf-free: beyond the path's end it is -1)."""
     xy, agent_heading = agents.xy[:, states], agents.heading[:, states]
-    delta = xy[:, :, None, :] - path.xy[None, None]  # (N, S', P, 2)
-    nearest = (delta**2).sum(axis=-1).argmin(axis=-1)  # (N, S)
-    offset = np.take_along_axis(delta, nearest[..., None, None], axis=2)[:, :, 0]
+    nearest = cKDTree(path.xy).query(xy.reshape(-1, 2))[1].reshape(xy.shape[:2])  # (N, S')
+    offset = xy - path.xy[nearest]
     heading = path.heading[nearest]
     along = offset[..., 0] * np.cos(heading) + offset[..., 1] * np.sin(heading)
     lateral = -offset[..., 0] * np.sin(heading) + offset[..., 1] * np.cos(heading)
@@ -212,7 +215,7 @@ def centerline_candidates(path: RoutePath, agents: AgentBoxes, ego: EgoShape, sp
     distances = np.zeros((config.count, steps))
     root = 2.0 * np.sqrt(config.max_acceleration * config.comfortable_deceleration)
     rows = np.arange(len(target))
-    for k in range(steps):
+    for k in range(0, steps, config.idm_update_steps):
         ahead = on_path[None, :, k] & (centre[None, :, k] > s[:, None])  # (J, N + R) ahead of the rear axle
         gap = np.where(ahead, back[None, :, k] - (s[:, None] + front), np.inf)
         leader = gap.argmin(axis=1)
@@ -221,11 +224,12 @@ def centerline_candidates(path: RoutePath, agents: AgentBoxes, ego: EgoShape, sp
         desired = config.min_gap + np.maximum(0.0, v * config.headway_s + v * closing / root)
         interaction = np.where(np.isfinite(nearest_gap), (desired / np.maximum(nearest_gap, 0.1)) ** 2, 0.0)
         accel = config.max_acceleration * (1.0 - (v / target) ** config.exponent - interaction)
-        accel = np.clip(accel, -config.max_deceleration, config.max_acceleration)
-        new_v = np.maximum(v + accel * dt, 0.0)
-        s = s + 0.5 * (v + new_v) * dt
-        v = new_v
-        distances[: len(target), k] = s
+        accel = np.maximum(np.minimum(accel, config.max_acceleration), -config.max_deceleration)
+        for step in range(k, min(k + config.idm_update_steps, steps)):  # the acceleration held, never reversing
+            new_v = np.maximum(v + accel * dt, 0.0)
+            s = s + 0.5 * (v + new_v) * dt
+            v = new_v
+            distances[: len(target), step] = s
     if config.stop:
         t = np.arange(1, steps + 1) * dt
         moving = np.minimum(t, max(speed, 0.0) / config.comfortable_deceleration)
