@@ -41,7 +41,7 @@ class CenterlineConfig:
     path_spacing: float = 1.0  # m between the samples the agents are projected onto
     successor_gap: float = 1.0  # m between one lane segment's end and the next one's start
     projection_stride: int = 5  # agents are projected onto the path every this many steps, interpolated between
-    idm_update_steps: int = 2  # IDM's acceleration is evaluated every this many steps and held between
+    idm_update_steps: int = 1  # IDM's acceleration is evaluated every this many steps and held between
     # where the ego's lane ends before the path's length (a merge), the path changes to a route lane
     # beside it (centre within `lane_change_reach`) that goes on, over `lane_change_s` x speed (at
     # least `min_lane_change` m, at most the ego's lane's remaining length)
