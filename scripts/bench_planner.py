@@ -149,7 +149,7 @@ def run(args: argparse.Namespace) -> Dict:
         planner = planner_class(checkpoint_path=str(checkpoint), torch_threads=args.threads,
                                 retain_freed_memory=not args.default_allocator)
         totals: Dict[str, List[float]] = {"total": [], "features": [], "inference": [], "conversion": [], "cpu": []}
-        choices: Dict[str, List[float]] = {"scoring": [], "ranks": [], "braking": []}
+        choices: Dict[str, List[float]] = {"scoring": [], "ranks": [], "braking": [], "centerline": []}
         fallbacks = 0
         started = time.perf_counter()
         with tqdm(total=len(scenarios), desc="timing (scenarios)", disable=args.json) as bar:
@@ -164,6 +164,7 @@ def run(args: argparse.Namespace) -> Dict:
                     choices["scoring"] += report.scoring_runtimes
                     choices["ranks"] += report.driven_mode_ranks
                     choices["braking"] += report.braking_steps
+                    choices["centerline"] += report.centerline_steps
                 fallbacks += int(sum(report.fallback_steps))
                 bar.update()
         timing_wall = time.perf_counter() - started
@@ -185,7 +186,8 @@ def run(args: argparse.Namespace) -> Dict:
     if choices["scoring"]:
         median["scoring"] = 1000.0 * statistics.median(choices["scoring"])
         hybrid = {"other_than_top_mode": sum(r > 0 for r in choices["ranks"]) / len(choices["ranks"]),
-                  "braking": sum(choices["braking"]) / len(choices["braking"])}
+                  "braking": sum(choices["braking"]) / len(choices["braking"]),
+                  "network_driven": 1.0 - sum(choices["centerline"]) / len(choices["centerline"])}
     target, floor = TARGETS[args.planner]
     return {
         "planner": args.planner,
@@ -240,9 +242,9 @@ def main() -> None:
           f"inference {ms['inference']:.1f}, conversion {ms['conversion']:.1f}; process CPU time {ms['cpu']:.1f}")
     if "scoring" in ms:
         share = result["steps_share"]
-        print(f"  of the conversion, all modes' conversion, tracking and scoring {ms['scoring']:.1f} ms; drove another "
-              f"mode than the top one in {100 * share['other_than_top_mode']:.0f} % of steps, braked in "
-              f"{100 * share['braking']:.0f} %")
+        print(f"  of the conversion, all candidates' building, conversion, tracking and scoring {ms['scoring']:.1f} ms; "
+              f"drove another candidate than the top mode in {100 * share['other_than_top_mode']:.0f} % of steps, a "
+              f"network mode in {100 * share['network_driven']:.0f} %, braked in {100 * share['braking']:.0f} %")
     target, floor = result["target_ms"], result["floor_ms"]
     if ms["median"] <= target:
         verdict = "meets"
