@@ -10,7 +10,7 @@ The machine may be shared: a 2048 x 2048 fp32 matmul is timed before and after a
     python scripts/bench_model.py --reference   # also each case with the compiled CPU kernels off
     python scripts/bench_model.py --reference --rounds 5 --cases nuplan_b1   # alternating, pooled
 
-At inference the network runs the compiled CPU kernels of `polaris_planner.kernels` where they build;
+At inference the network runs through `polaris_planner.kernels.engine` (the compiled CPU kernels where they build);
 `kernels` / `fused_cpu_kernels` says whether they ran.
 """
 
@@ -34,6 +34,7 @@ import torch
 from tqdm import tqdm
 
 from polaris_planner import kernels
+from polaris_planner.kernels.engine import InferenceEngine
 from polaris_planner.contract import PolarisBatch, collate, empty_sample
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.polaris import Polaris
@@ -157,11 +158,12 @@ def bench_case(case: Case, repeats: int, warmup: int, threads: int, keep_freed: 
     model = Polaris(make_config(case.preset)).eval()
     batch = synthetic_batch(model.config, case)
     timer = ComponentTimer(model)
+    engine = InferenceEngine(model)
     times: List[float] = []
     cpu_times: List[float] = []
     with torch.inference_mode():
         for _ in range(warmup):
-            model(batch)
+            engine(batch)
         timer.reset()
         ctypes.CDLL("libc.so.6").malloc_trim(0)
         with open("/proc/self/clear_refs", "w") as f:
@@ -169,11 +171,11 @@ def bench_case(case: Case, repeats: int, warmup: int, threads: int, keep_freed: 
         resident_before = _read_status_kb("VmRSS")
         for _ in range(repeats):
             start, cpu_start = time.perf_counter(), time.process_time()
-            model(batch)
+            engine(batch)
             times.append((time.perf_counter() - start) * 1e3)
             cpu_times.append((time.process_time() - cpu_start) * 1e3)
     peak_mb = (_read_status_kb("VmHWM") - resident_before) / 1024.0
-    fused = kernels.cpu_kernels() is not None
+    fused = engine.fused
     split = {name: timer.totals[name] * 1e3 / repeats for name in COMPONENTS}
     split["inputs_and_glue"] = sum(times) / repeats - sum(split.values())
     return {

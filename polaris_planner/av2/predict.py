@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from ..checkpoints import CheckpointError, load_checkpoint
 from ..geometry.polar import from_local_frame
+from ..kernels.engine import InferenceEngine
 from ..model.polaris import Polaris
 from .convert import PUBLISHED_METADATA_KEY, build_published_model
 from .dataset import Av2Dataset, LoaderConfig, collate_with_meta
@@ -58,13 +59,14 @@ def predict(
     if not dataset.with_meta:
         raise ValueError("predict needs an Av2Dataset made with with_meta=True")
     device = next(model.parameters()).device
+    engine = InferenceEngine(model)
     was_training = model.training
     model.eval()
     batches = DataLoader(dataset, batch_size=loader.batch_size, shuffle=False, num_workers=loader.num_workers,
                          collate_fn=collate_with_meta)
     try:
         for batch, metas in tqdm(batches, desc="av2 predict", unit="batch", disable=not progress):
-            final = model(batch.to(device)).final
+            final = engine(batch.to(device)).final
             modes = final.cartesian.float().cpu().numpy()
             probs = final.probabilities.double().cpu().numpy()
             target = batch.target_xy[:, 0].numpy()

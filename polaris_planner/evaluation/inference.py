@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from polaris_planner.contract import PolarisSample, collate
+from polaris_planner.kernels.engine import InferenceEngine
 
 
 @dataclass
@@ -29,11 +30,12 @@ def predict_modes(model: torch.nn.Module, samples: Sequence[PolarisSample], batc
     was_training = model.training
     model.eval()
     device = next(model.parameters()).device
+    engine = InferenceEngine(model)
     out: List[SceneModes] = []
     try:
         for start in range(0, len(samples), batch_size):
             batch = collate(samples[start : start + batch_size]).to(device)
-            output = model(batch)
+            output = engine(batch)
             first, last = output.stages[0], output.stages[-1]
             tensors = [first.cartesian, first.probabilities, last.cartesian, last.probabilities]
             proposal_xy, proposal_prob, refined_xy, refined_prob = (t.float().cpu().numpy() for t in tensors)

@@ -149,18 +149,12 @@ ONEDNN_MIN_OUTPUTS = 2**16
 FEW_ROWS_MAX = 8
 
 
-def gelu(x: torch.Tensor) -> torch.Tensor:
-    """Exact GELU; at CPU inference the compiled kernel's, which skips the ~10-20 us that PyTorch's
-    oneDNN GELU spends setting up each call (most of the network's GELUs act on a few hundred values)."""
-    kernels = fused_inference(x)
-    return torch.nn.functional.gelu(x) if kernels is None else kernels.gelu(x.contiguous())
-
-
-def linear(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor] = None) -> torch.Tensor:
-    """F.linear, through `inference_linear` at CPU inference."""
-    if fused_inference(x) is None:
-        return torch.nn.functional.linear(x, weight, bias)
-    return inference_linear(x, weight, bias)
+def inference_gelu(x: torch.Tensor) -> torch.Tensor:
+    """Exact GELU for inference on CPU: the compiled kernel's where built, which skips the ~10-20 us
+    that PyTorch's oneDNN GELU spends setting up each call (most of the network's GELUs act on a few
+    hundred values)."""
+    kernels = cpu_kernels()
+    return torch.nn.functional.gelu(x) if kernels is None else kernels.gelu(x=x.contiguous())
 
 
 def inference_linear(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor] = None,
@@ -169,18 +163,18 @@ def inference_linear(x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch
     the kernels' `few_rows_linear` (`FEW_ROWS_MAX`); large ones go through oneDNN where available: it ran
     them 30 % faster than MKL's on this project's 2-core machines, the bias is added inside the product
     instead of copied into the output first, and the GELU is applied while the output is still in
-    cache. Call it only where `fused_inference` allowed."""
+    cache. Only for float32 CPU tensors without a gradient to record (`inference_allowed`)."""
     kernels = cpu_kernels()
     in_features, out_features = weight.shape[1], weight.shape[0]
     rows = x.numel() // max(in_features, 1)
     if kernels is not None and rows <= FEW_ROWS_MAX and in_features % 16 == 0 and out_features % 8 == 0:
         bias = None if bias is None else bias.contiguous()
-        return kernels.few_rows_linear(x.contiguous(), weight.contiguous(), bias, apply_gelu)
+        return kernels.few_rows_linear(x=x.contiguous(), weight=weight.contiguous(), bias=bias, apply_gelu=apply_gelu)
     large = x.numel() * out_features >= ONEDNN_MIN_MACS or rows * out_features >= ONEDNN_MIN_OUTPUTS
     op = _onednn_linear() if large else None
     if op is None:
         out = torch.nn.functional.linear(x, weight, bias)
-        return gelu(out) if apply_gelu else out
+        return inference_gelu(out) if apply_gelu else out
     x, weight = x.contiguous(), weight.contiguous()
     if apply_gelu:
         return op(x, weight, bias, "gelu", [], "none")
@@ -204,11 +198,9 @@ def derived_weights(module: torch.nn.Module, build: Callable[[], Tuple[Any, ...]
     return cached[1]
 
 
-def fused_inference(*tensors: torch.Tensor) -> Optional[Any]:
-    """The kernels, if they may replace the PyTorch ops on these tensors: no gradient is being
-    recorded and all are float32 CPU tensors. Otherwise None (take the PyTorch path)."""
+def inference_allowed(*tensors: torch.Tensor) -> bool:
+    """Whether the compiled kernels may replace the PyTorch ops on these tensors: no gradient is being
+    recorded and all are float32 CPU tensors."""
     if torch.is_grad_enabled():
-        return None
-    if not all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors):
-        return None
-    return cpu_kernels()
+        return False
+    return all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)

@@ -505,110 +505,109 @@ at::Tensor few_rows_linear(const at::Tensor& x, const at::Tensor& weight, const 
   return out;
 }
 
+// A LayerNorm's parameters over rows of `size` values.
+struct LayerNormParams {
+  const float* weight;
+  const float* bias;
+  float eps;
+};
+
+LayerNormParams layer_norm_params(const at::Tensor& weight, const at::Tensor& bias, double eps, int64_t size,
+                                  const char* name) {
+  for (auto [t, part] : {std::pair{weight, "weight"}, {bias, "bias"}}) {
+    check_float_cpu_contiguous(t, name);
+    TORCH_CHECK(t.numel() == size, name, "'s ", part, " must have ", size, " elements");
+  }
+  return {weight.data_ptr<float>(), bias.data_ptr<float>(), static_cast<float>(eps)};
+}
+
+// The residual edge update e <- LN_edge(e + GELU(LN_update(W_u m + b_u))): W_u transposed [D, E], b_u [E].
+struct EdgeUpdate {
+  const float* weight_t;
+  const float* bias;
+  LayerNormParams update_norm;
+  LayerNormParams edge_norm;
+};
+
+// The edge MLP e = W_2 GELU(W_1 r + b_1) + b_2 applied to the edge inputs r [B, rows, N, C]: W_1
+// transposed [C, H], W_2 transposed [H, E].
+struct EdgeEmbedding {
+  const float* input;
+  int64_t in_features;
+  int64_t hidden;
+  const float* weight1_t;
+  const float* bias1;
+  const float* weight2_t;
+  const float* bias2;
+};
+
+std::optional<EdgeUpdate> edge_update_params(
+    const std::optional<at::Tensor>& weight_t, const std::optional<at::Tensor>& bias,
+    const std::optional<at::Tensor>& update_norm_weight, const std::optional<at::Tensor>& update_norm_bias,
+    double update_eps, const std::optional<at::Tensor>& edge_norm_weight,
+    const std::optional<at::Tensor>& edge_norm_bias, double edge_eps, int64_t D, int64_t E) {
+  const int present = weight_t.has_value() + bias.has_value() + update_norm_weight.has_value() +
+                      update_norm_bias.has_value() + edge_norm_weight.has_value() + edge_norm_bias.has_value();
+  TORCH_CHECK(present == 0 || present == 6, "the edge update needs all of its weight, bias and norm parameters");
+  if (!present) return std::nullopt;
+  check_float_cpu_contiguous(*weight_t, "update_weight_t");
+  TORCH_CHECK(weight_t->dim() == 2 && weight_t->size(0) == D && weight_t->size(1) == E,
+              "update_weight_t must be [D, E]");
+  check_float_cpu_contiguous(*bias, "update_bias");
+  TORCH_CHECK(bias->numel() == E, "update_bias must have E elements");
+  return EdgeUpdate{weight_t->data_ptr<float>(), bias->data_ptr<float>(),
+                    layer_norm_params(*update_norm_weight, *update_norm_bias, update_eps, E, "update_norm"),
+                    layer_norm_params(*edge_norm_weight, *edge_norm_bias, edge_eps, E, "edge_norm")};
+}
+
+std::optional<EdgeEmbedding> edge_embedding_params(
+    const std::optional<at::Tensor>& input, const std::optional<at::Tensor>& weight1_t,
+    const std::optional<at::Tensor>& bias1, const std::optional<at::Tensor>& weight2_t,
+    const std::optional<at::Tensor>& bias2, int64_t Bt, int64_t R, int64_t N, int64_t E) {
+  const int weights = weight1_t.has_value() + bias1.has_value() + weight2_t.has_value() + bias2.has_value();
+  TORCH_CHECK(weights == (input.has_value() ? 4 : 0), "embedding the edges needs both layers' weights and biases");
+  if (!input.has_value()) return std::nullopt;
+  for (auto [t, name] : {std::pair{*input, "edge_input"}, {*weight1_t, "embed_weight1_t"}, {*bias1, "embed_bias1"},
+                         {*weight2_t, "embed_weight2_t"}, {*bias2, "embed_bias2"}})
+    check_float_cpu_contiguous(t, name);
+  TORCH_CHECK(input->dim() == 4 && input->size(0) == Bt && input->size(1) == R && input->size(2) == N,
+              "edge_input must be [B, rows, keys, C]");
+  const int64_t in_features = input->size(3);
+  TORCH_CHECK(weight1_t->dim() == 2 && weight1_t->size(0) == in_features, "embed_weight1_t must be [C, H]");
+  const int64_t hidden = weight1_t->size(1);
+  TORCH_CHECK(weight2_t->dim() == 2 && weight2_t->size(0) == hidden && weight2_t->size(1) == E,
+              "embed_weight2_t must be [H, E]");
+  TORCH_CHECK(bias1->numel() == hidden && bias2->numel() == E, "the embedding biases must match its layers");
+  return EdgeEmbedding{input->data_ptr<float>(), in_features, hidden, weight1_t->data_ptr<float>(),
+                       bias1->data_ptr<float>(), weight2_t->data_ptr<float>(), bias2->data_ptr<float>()};
+}
+
 // One relative layer's pair work, query row by query row, so that nothing of pair size leaves the cache
 // except the edges themselves: for row i, the memories m_ij = GELU(LayerNorm(W_e e_ij + key_term_j +
 // query_term_i)) (W_e e_ij by `row_product` into a per-thread buffer), the attention of q_mem_i over them
-// (context, weight sums), and when updating, e_ij <- LayerNorm_2(e_ij + GELU(LayerNorm_1(W_u m_ij + b_u)))
-// written over the edges in place. With edge_input [Bt, R, N, C] and the edge MLP's transposed weights
-// (embed_weight1_t [C, H], embed_weight2_t [H, E]) and biases, the layer first computes each row's
-// edges e_ij = W_2 GELU(W_1 r_ij + b_1) + b_2 from their inputs itself, into `edge` (the first layer:
-// the edges then reach the memory product from the cache instead of from memory).
-// edge [Bt, R, N, E]; memory_weight_t [E, D] (W_e transposed);
-// key_term [Bt, N, D]; query_term [Bt, R, D] (with W_e's bias); q_mem [Bt, R, H, D]; key_valid [Bt, N];
-// update_weight_t [D, E] (W_u transposed) and update_bias [E], or none; the norms' parameters [D] / [E].
-std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
-    at::Tensor& edge, const at::Tensor& memory_weight_t, const at::Tensor& key_term, const at::Tensor& query_term,
-    const at::Tensor& memory_norm_weight, const at::Tensor& memory_norm_bias, double memory_eps,
-    const at::Tensor& q_mem, const at::Tensor& key_valid, const std::optional<at::Tensor>& update_weight_t,
-    const std::optional<at::Tensor>& update_bias, const std::optional<at::Tensor>& update_norm_weight,
-    const std::optional<at::Tensor>& update_norm_bias, double update_eps,
-    const std::optional<at::Tensor>& edge_norm_weight, const std::optional<at::Tensor>& edge_norm_bias,
-    double edge_eps, const std::optional<at::Tensor>& edge_input, const std::optional<at::Tensor>& embed_weight1_t,
-    const std::optional<at::Tensor>& embed_bias1, const std::optional<at::Tensor>& embed_weight2_t,
-    const std::optional<at::Tensor>& embed_bias2) {
-  for (auto [t, name] : {std::pair{edge, "edge"}, {memory_weight_t, "memory_weight_t"}, {q_mem, "q_mem"}})
-    check_float_cpu_contiguous(t, name);
-  TORCH_CHECK(edge.dim() == 4, "edge must be [B, rows, keys, E]");
+// (context, weight sums), and with an `update`, the residual edge update written over the edges in
+// place. With an `embedding` the layer first computes each row's edges from their inputs itself, into
+// `edge` (the first layer: the edges then reach the memory product from the cache instead of from memory).
+// edge [Bt, R, N, E]; memory_weight_t [E, D] (W_e transposed); key_term [Bt, N, D]; query_term [Bt, R, D]
+// (with W_e's bias); q_mem [Bt, R, H, D]; key_valid [Bt, N].
+std::tuple<at::Tensor, at::Tensor> relative_rows(at::Tensor& edge, const at::Tensor& memory_weight_t,
+                                                 const LayerNormParams& memory_norm, const at::Tensor& key_term,
+                                                 const at::Tensor& query_term, const at::Tensor& q_mem,
+                                                 const at::Tensor& key_valid, const std::optional<EdgeUpdate>& update,
+                                                 const std::optional<EdgeEmbedding>& embedding) {
   const int64_t Bt = edge.size(0), R = edge.size(1), N = edge.size(2), E = edge.size(3);
-  TORCH_CHECK(memory_weight_t.dim() == 2 && memory_weight_t.size(0) == E, "memory_weight_t must be [E, D]");
-  const int64_t D = memory_weight_t.size(1);
-  for (auto [t, name] : {std::pair{key_term, "key_term"}, {query_term, "query_term"},
-                         {memory_norm_weight, "memory_norm_weight"}, {memory_norm_bias, "memory_norm_bias"}})
-    check_float_cpu_contiguous(t, name);
-  TORCH_CHECK(key_term.dim() == 3 && key_term.size(0) == Bt && key_term.size(1) == N && key_term.size(2) == D,
-              "key_term must be [B, keys, D]");
-  TORCH_CHECK(query_term.dim() == 3 && query_term.size(0) == Bt && query_term.size(1) == R &&
-                  query_term.size(2) == D,
-              "query_term must be [B, rows, D]");
-  TORCH_CHECK(memory_norm_weight.numel() == D && memory_norm_bias.numel() == D,
-              "the memory norm's parameters must have D elements");
-  TORCH_CHECK(q_mem.dim() == 4 && q_mem.size(0) == Bt && q_mem.size(1) == R && q_mem.size(3) == D,
-              "q_mem must be [B, rows, heads, D]");
-  const int64_t H = q_mem.size(2);
-  check_bool_mask(key_valid, Bt, N, "key_valid must be a contiguous bool [B, keys] CPU tensor");
-  const bool update = update_weight_t.has_value();
-  const int present = update_bias.has_value() + update_norm_weight.has_value() + update_norm_bias.has_value() +
-                      edge_norm_weight.has_value() + edge_norm_bias.has_value();
-  TORCH_CHECK(present == (update ? 5 : 0), "the edge update needs all of its weight, bias and norm parameters");
-  const float *pu = nullptr, *pub = nullptr, *pw1 = nullptr, *pb1 = nullptr, *pw2 = nullptr, *pb2 = nullptr;
-  if (update) {
-    check_float_cpu_contiguous(*update_weight_t, "update_weight_t");
-    TORCH_CHECK(update_weight_t->dim() == 2 && update_weight_t->size(0) == D && update_weight_t->size(1) == E,
-                "update_weight_t must be [D, E]");
-    for (auto [t, name] : {std::pair{*update_bias, "update_bias"}, {*update_norm_weight, "update_norm_weight"},
-                           {*update_norm_bias, "update_norm_bias"}, {*edge_norm_weight, "edge_norm_weight"},
-                           {*edge_norm_bias, "edge_norm_bias"}}) {
-      check_float_cpu_contiguous(t, name);
-      TORCH_CHECK(t.numel() == E, name, " must have E elements");
-    }
-    pu = update_weight_t->data_ptr<float>();
-    pub = update_bias->data_ptr<float>();
-    pw1 = update_norm_weight->data_ptr<float>();
-    pb1 = update_norm_bias->data_ptr<float>();
-    pw2 = edge_norm_weight->data_ptr<float>();
-    pb2 = edge_norm_bias->data_ptr<float>();
-  }
-  const bool embed = edge_input.has_value();
-  const int embed_present = embed_weight1_t.has_value() + embed_bias1.has_value() + embed_weight2_t.has_value() +
-                            embed_bias2.has_value();
-  TORCH_CHECK(embed_present == (embed ? 4 : 0), "embedding the edges needs both layers' weights and biases");
-  int64_t embed_in = 0, embed_hidden = 0;
-  const float *pein = nullptr, *pew1 = nullptr, *peb1 = nullptr, *pew2 = nullptr, *peb2 = nullptr;
-  if (embed) {
-    for (auto [t, name] : {std::pair{*edge_input, "edge_input"}, {*embed_weight1_t, "embed_weight1_t"},
-                           {*embed_bias1, "embed_bias1"}, {*embed_weight2_t, "embed_weight2_t"},
-                           {*embed_bias2, "embed_bias2"}})
-      check_float_cpu_contiguous(t, name);
-    TORCH_CHECK(edge_input->dim() == 4 && edge_input->size(0) == Bt && edge_input->size(1) == R &&
-                    edge_input->size(2) == N,
-                "edge_input must be [B, rows, keys, C]");
-    embed_in = edge_input->size(3);
-    TORCH_CHECK(embed_weight1_t->dim() == 2 && embed_weight1_t->size(0) == embed_in, "embed_weight1_t must be [C, H]");
-    embed_hidden = embed_weight1_t->size(1);
-    TORCH_CHECK(embed_weight2_t->dim() == 2 && embed_weight2_t->size(0) == embed_hidden &&
-                    embed_weight2_t->size(1) == E,
-                "embed_weight2_t must be [H, E]");
-    TORCH_CHECK(embed_bias1->numel() == embed_hidden && embed_bias2->numel() == E,
-                "the embedding biases must match its layers");
-    pein = edge_input->data_ptr<float>();
-    pew1 = embed_weight1_t->data_ptr<float>();
-    peb1 = embed_bias1->data_ptr<float>();
-    pew2 = embed_weight2_t->data_ptr<float>();
-    peb2 = embed_bias2->data_ptr<float>();
-  }
+  const int64_t D = memory_weight_t.size(1), H = q_mem.size(2);
   at::Tensor context = at::empty({Bt, R, H, D}, edge.options());
   at::Tensor weight_sum = at::empty({Bt, R, H, 1}, edge.options());
   float* pe = edge.data_ptr<float>();
   const float *pm = memory_weight_t.data_ptr<float>(), *pk = key_term.data_ptr<float>();
   const float *pq = query_term.data_ptr<float>(), *pqm = q_mem.data_ptr<float>();
-  const float *pnw = memory_norm_weight.data_ptr<float>(), *pnb = memory_norm_bias.data_ptr<float>();
   const bool* pv = key_valid.data_ptr<bool>();
   float *pc = context.data_ptr<float>(), *ps = weight_sum.data_ptr<float>();
-  const float e0 = static_cast<float>(memory_eps), e1 = static_cast<float>(update_eps),
-              e2 = static_cast<float>(edge_eps);
   const bool eight_heads = H == kHeads && D % kContextChannels == 0;
+  const bool embed = embedding.has_value();
   parallel_chunks(Bt * R, 4, [&](ChunkQueue& queue) {
-    std::vector<float> memory(N * D), updated(update ? N * E : 0), hidden(embed ? N * embed_hidden : 0);
+    std::vector<float> memory(N * D), updated(update ? N * E : 0), hidden(embed ? N * embedding->hidden : 0);
     std::vector<float> scratch(eight_heads ? 0 : N * H + 2 * H);
     std::vector<heads_t> head_weights(eight_heads ? N : 0);
     std::vector<int64_t> keys(eight_heads ? N : 0);
@@ -618,9 +617,11 @@ std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
         float* edges = pe + row * N * E;
         float* mem = memory.data();
         if (embed) {  // the row's edges from their inputs, by the edge MLP, straight into the cache
-          row_product(pein + row * N * embed_in, N, embed_in, pew1, embed_hidden, peb1, hidden.data());
+          const EdgeEmbedding& m = *embedding;
+          row_product(m.input + row * N * m.in_features, N, m.in_features, m.weight1_t, m.hidden, m.bias1,
+                      hidden.data());
           for (float& v : hidden) v = gelu(v);
-          row_product(hidden.data(), N, embed_hidden, pew2, E, peb2, edges);
+          row_product(hidden.data(), N, m.hidden, m.weight2_t, E, m.bias2, edges);
         }
         row_product(edges, N, E, pm, D, nullptr, mem);
         // While the memories are normalised, ask for the next row's edges (into L2): the product reads
@@ -631,7 +632,8 @@ std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
         for (int64_t n = 0; n < N; ++n) {
           for (int64_t offset = n * per_key; offset < std::min((n + 1) * per_key, next_bytes); offset += 64)
             __builtin_prefetch(next + offset, 0, 2);
-          add_layer_norm_gelu_row(mem + n * D, pk + (b * N + n) * D, pq + row * D, pnw, pnb, D, e0);
+          add_layer_norm_gelu_row(mem + n * D, pk + (b * N + n) * D, pq + row * D, memory_norm.weight,
+                                  memory_norm.bias, D, memory_norm.eps);
         }
         if (eight_heads)
           attend_row_8_heads(mem, pqm + row * H * D, pv + b * N, N, D, head_weights.data(), keys.data(),
@@ -640,12 +642,52 @@ std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
           attend_row(mem, pqm + row * H * D, pv + b * N, N, D, H, scratch.data(), scratch.data() + N * H,
                      scratch.data() + N * H + H, pc + row * H * D, ps + row * H);
         if (!update) continue;
-        row_product(mem, N, D, pu, E, pub, updated.data());
+        const EdgeUpdate& u = *update;
+        row_product(mem, N, D, u.weight_t, E, u.bias, updated.data());
         for (int64_t n = 0; n < N; ++n)
-          edge_update_row(updated.data() + n * E, edges + n * E, pw1, pb1, e1, pw2, pb2, e2, E, edges + n * E);
+          edge_update_row(updated.data() + n * E, edges + n * E, u.update_norm.weight, u.update_norm.bias,
+                          u.update_norm.eps, u.edge_norm.weight, u.edge_norm.bias, u.edge_norm.eps, E,
+                          edges + n * E);
       }
   });
   return {context, weight_sum};
+}
+
+// The op: checks the tensors and groups them (`LayerNormParams`, `EdgeUpdate`, `EdgeEmbedding`) for
+// `relative_rows`. Called by keyword (polaris_planner.kernels.engine); the update and embedding
+// arguments default to none (the last layer has no update, only the first embeds).
+std::tuple<at::Tensor, at::Tensor> relative_layer_rows_(
+    at::Tensor& edge, const at::Tensor& memory_weight_t, const at::Tensor& key_term, const at::Tensor& query_term,
+    const at::Tensor& memory_norm_weight, const at::Tensor& memory_norm_bias, double memory_eps,
+    const at::Tensor& q_mem, const at::Tensor& key_valid, const std::optional<at::Tensor>& update_weight_t,
+    const std::optional<at::Tensor>& update_bias, const std::optional<at::Tensor>& update_norm_weight,
+    const std::optional<at::Tensor>& update_norm_bias, double update_eps,
+    const std::optional<at::Tensor>& edge_norm_weight, const std::optional<at::Tensor>& edge_norm_bias,
+    double edge_eps, const std::optional<at::Tensor>& edge_input, const std::optional<at::Tensor>& embed_weight1_t,
+    const std::optional<at::Tensor>& embed_bias1, const std::optional<at::Tensor>& embed_weight2_t,
+    const std::optional<at::Tensor>& embed_bias2) {
+  for (auto [t, name] : {std::pair{edge, "edge"}, {memory_weight_t, "memory_weight_t"}, {q_mem, "q_mem"},
+                         {key_term, "key_term"}, {query_term, "query_term"}})
+    check_float_cpu_contiguous(t, name);
+  TORCH_CHECK(edge.dim() == 4, "edge must be [B, rows, keys, E]");
+  const int64_t Bt = edge.size(0), R = edge.size(1), N = edge.size(2), E = edge.size(3);
+  TORCH_CHECK(memory_weight_t.dim() == 2 && memory_weight_t.size(0) == E, "memory_weight_t must be [E, D]");
+  const int64_t D = memory_weight_t.size(1);
+  TORCH_CHECK(key_term.dim() == 3 && key_term.size(0) == Bt && key_term.size(1) == N && key_term.size(2) == D,
+              "key_term must be [B, keys, D]");
+  TORCH_CHECK(query_term.dim() == 3 && query_term.size(0) == Bt && query_term.size(1) == R &&
+                  query_term.size(2) == D,
+              "query_term must be [B, rows, D]");
+  TORCH_CHECK(q_mem.dim() == 4 && q_mem.size(0) == Bt && q_mem.size(1) == R && q_mem.size(3) == D,
+              "q_mem must be [B, rows, heads, D]");
+  check_bool_mask(key_valid, Bt, N, "key_valid must be a contiguous bool [B, keys] CPU tensor");
+  const LayerNormParams memory_norm =
+      layer_norm_params(memory_norm_weight, memory_norm_bias, memory_eps, D, "memory_norm");
+  const auto update = edge_update_params(update_weight_t, update_bias, update_norm_weight, update_norm_bias,
+                                         update_eps, edge_norm_weight, edge_norm_bias, edge_eps, D, E);
+  const auto embedding =
+      edge_embedding_params(edge_input, embed_weight1_t, embed_bias1, embed_weight2_t, embed_bias2, Bt, R, N, E);
+  return relative_rows(edge, memory_weight_t, memory_norm, key_term, query_term, q_mem, key_valid, update, embedding);
 }
 
 // A whole Mamba mixer for inference, one sequence at a time with every intermediate in cache (so no
@@ -808,8 +850,9 @@ TORCH_LIBRARY(polaris_cpu, m) {
         &mamba_mixer);
   m.def("relative_layer_rows_(Tensor(a!) edge, Tensor memory_weight_t, Tensor key_term, Tensor query_term, "
         "Tensor memory_norm_weight, Tensor memory_norm_bias, float memory_eps, Tensor q_mem, Tensor key_valid, "
-        "Tensor? update_weight_t, Tensor? update_bias, Tensor? update_norm_weight, Tensor? update_norm_bias, "
-        "float update_eps, Tensor? edge_norm_weight, Tensor? edge_norm_bias, float edge_eps, Tensor? edge_input=None, "
+        "Tensor? update_weight_t=None, Tensor? update_bias=None, Tensor? update_norm_weight=None, "
+        "Tensor? update_norm_bias=None, float update_eps=0.0, Tensor? edge_norm_weight=None, "
+        "Tensor? edge_norm_bias=None, float edge_eps=0.0, Tensor? edge_input=None, "
         "Tensor? embed_weight1_t=None, Tensor? embed_bias1=None, Tensor? embed_weight2_t=None, "
         "Tensor? embed_bias2=None) -> (Tensor, Tensor)",
         &relative_layer_rows_);

@@ -8,26 +8,10 @@ import torch
 import torch.nn as nn
 from torch import Tensor
 
-from polaris_planner.kernels import gelu, linear
-
-
-class GELU(nn.GELU):
-    """nn.GELU (exact form) that runs the compiled kernel at CPU inference (`kernels.gelu`)."""
-
-    def forward(self, x: Tensor) -> Tensor:
-        return gelu(x) if self.approximate == "none" else super().forward(x)
-
-
-class Linear(nn.Linear):
-    """nn.Linear (same parameters) that runs the kernels' products at CPU inference (`kernels.linear`)."""
-
-    def forward(self, x: Tensor) -> Tensor:
-        return linear(x, self.weight, self.bias)
-
 
 def mlp(in_dim: int, hidden_dim: int, out_dim: int) -> nn.Sequential:
     """Linear -> GELU -> Linear: the network's standard two-layer embedding / head."""
-    return nn.Sequential(Linear(in_dim, hidden_dim), GELU(), Linear(hidden_dim, out_dim))
+    return nn.Sequential(nn.Linear(in_dim, hidden_dim), nn.GELU(), nn.Linear(hidden_dim, out_dim))
 
 
 class DropPath(nn.Module):
@@ -50,9 +34,9 @@ class FeedForward(nn.Module):
 
     def __init__(self, dim: int, hidden_dim: int, dropout: float) -> None:
         super().__init__()
-        self.fc1 = Linear(dim, hidden_dim)
-        self.act = GELU()
-        self.fc2 = Linear(hidden_dim, dim)
+        self.fc1 = nn.Linear(dim, hidden_dim)
+        self.act = nn.GELU()
+        self.fc2 = nn.Linear(hidden_dim, dim)
         self.drop = nn.Dropout(dropout)
 
     def forward(self, x: Tensor) -> Tensor:

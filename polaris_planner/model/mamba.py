@@ -15,56 +15,28 @@ Hence a sequence whose first k steps are invalid gives, at its valid steps, the 
 sequence with those k steps cut off; the backward direction treats trailing invalid steps the same way.
 Inputs at invalid steps never reach valid outputs, but must be finite for parameter gradients.
 
-Backends: on CUDA with `mamba_ssm` importable, the fused `selective_scan_fn` (and `causal_conv1d_fn`
-when importable) run the scan and convolution, fed the already-masked delta with
-`delta_softplus=False` so masking is identical; on CPU without a gradient to record, `Mamba` runs its
-convolution, scan and gates in the compiled kernels of `polaris_planner.kernels` when they are
-available (`_forward_fused`); everywhere else a vectorised pure-PyTorch scan runs.
+The scan is `_SelectiveScan`, an autograd Function (forward and hand-written backward) that runs on any
+device; training runs it. A compiled training kernel (a fused forward and backward) would replace it
+there, behind the same contract. CPU inference may run the whole mixer in compiled code instead
+(`polaris_planner.kernels.engine`), tested against this module.
 """
 
 from __future__ import annotations
 
-import functools
 import math
-from typing import Any, Callable, List, Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-from polaris_planner.kernels import derived_weights, fused_inference
-
-ScanFn = Callable[..., Tensor]
-ConvFn = Callable[..., Tensor]
-
-
-@functools.lru_cache(maxsize=None)
-def _cuda_kernels() -> Tuple[Optional[ScanFn], Optional[ConvFn]]:
-    """(selective_scan_fn, causal_conv1d_fn) or None each; imported lazily, only once CUDA is in use,
-    because importing mamba_ssm pulls in triton and fails on machines built without its extension."""
-    try:
-        from mamba_ssm.ops.selective_scan_interface import selective_scan_fn
-    except Exception:  # not installed, or installed without its compiled CUDA extension
-        selective_scan_fn = None
-    try:
-        from causal_conv1d import causal_conv1d_fn
-    except Exception:
-        causal_conv1d_fn = None
-    return selective_scan_fn, causal_conv1d_fn
-
-
-def _kernels_for(x: Tensor) -> Tuple[Optional[ScanFn], Optional[ConvFn]]:
-    """The fused kernels to use for tensors like x: only CUDA tensors have any."""
-    return _cuda_kernels() if x.is_cuda else (None, None)
-
-
 def _stack_directions(tensors: Sequence[Tensor]) -> Tensor:
     """torch.stack over the scan directions: [K, ...]; for the usual single direction a view, not a copy."""
     return tensors[0].unsqueeze(0) if len(tensors) == 1 else torch.stack(list(tensors))
 
 
-def _causal_conv_silu_torch(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
+def _causal_conv_silu(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
     """silu(depthwise causal conv) along dim 1 of x [K, L, B, d], weight [K, d, W], bias [K, d].
 
     W shifted multiply-adds into one buffer: cheaper than nn.Conv1d here, which needs [B, d, L] copies.
@@ -87,7 +59,7 @@ _CHUNK_NUMEL = 1 << 20
 
 
 class _SelectiveScan(torch.autograd.Function):
-    """Time-major selective scan without the D term; the CPU workhorse.
+    """Time-major selective scan without the D term; what training runs.
 
     u, delta [L, K, B, d]; A [K, 1, N, d]; Bm, Cm [L, K, B, N] -> y [L, K, B, d] with
     h_t = exp(delta_t A) h_{t-1} + delta_t u_t B_t (h_{-1} = 0) and y_t = C_t . h_t.
@@ -180,7 +152,7 @@ class _SelectiveScan(torch.autograd.Function):
         return grad_dx * delta, torch.addcmul(grad_delta_via_decay, grad_dx, u), grad_A, grad_B, grad_C, None
 
 
-def _selective_scan_torch(u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: Tensor, D: Tensor) -> Tensor:
+def _selective_scan(u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: Tensor, D: Tensor) -> Tensor:
     """y_t = C_t . h_t + D u_t with h_t = exp(delta_t A) h_{t-1} + delta_t B_t u_t, h_{-1} = 0.
 
     u, delta [K, L, B, d]; A [K, d, N]; Bm, Cm [K, L, B, N]; D [K, d] -> y [K, L, B, d], run
@@ -197,41 +169,6 @@ def _selective_scan_torch(u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: T
         for_backward,
     )
     return torch.addcmul(y, u_t, D.unsqueeze(1)).transpose(0, 1)
-
-
-def _selective_scan_cuda(
-    scan_fn: ScanFn, u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: Tensor, D: Tensor
-) -> Tensor:
-    """Same contract as `_selective_scan_torch`, one fused mamba_ssm kernel call per direction."""
-    outs = []
-    for k in range(u.shape[0]):
-        out = scan_fn(
-            u[k].permute(1, 2, 0).contiguous(),
-            delta[k].permute(1, 2, 0).contiguous(),
-            A[k].float().contiguous(),
-            Bm[k].permute(1, 2, 0).contiguous(),
-            Cm[k].permute(1, 2, 0).contiguous(),
-            D[k].float(),
-            z=None,
-            delta_bias=None,
-            delta_softplus=False,
-        )
-        outs.append(out.permute(2, 0, 1))  # [B, d, L] -> [L, B, d]
-    return torch.stack(outs)
-
-
-def _causal_conv_silu_cuda(conv_fn: ConvFn, x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
-    """Same contract as `_causal_conv_silu_torch`, one causal_conv1d kernel call per direction."""
-    outs = []
-    for k in range(x.shape[0]):
-        out = conv_fn(
-            x[k].permute(1, 2, 0).contiguous(),
-            weight[k].contiguous(),
-            None if bias is None else bias[k].contiguous(),
-            activation="silu",
-        )
-        outs.append(out.permute(2, 0, 1))
-    return torch.stack(outs)
 
 
 class Mamba(nn.Module):
@@ -303,7 +240,7 @@ class Mamba(nn.Module):
         """S4D-real initialisation: A = -(1, ..., d_state) for every channel."""
         return torch.log(torch.arange(1, self.d_state + 1, dtype=torch.float32)).repeat(self.d_inner, 1)
 
-    def _directions(self) -> List[Tuple[nn.Conv1d, nn.Linear, nn.Linear, Tensor, Tensor]]:
+    def directions(self) -> List[Tuple[nn.Conv1d, nn.Linear, nn.Linear, Tensor, Tensor]]:
         """(conv1d, x_proj, dt_proj, A_log, D) of each scan direction, forward first."""
         dirs = [(self.conv1d, self.x_proj, self.dt_proj, self.A_log, self.D)]
         if self.bidirectional:
@@ -318,10 +255,7 @@ class Mamba(nn.Module):
         Works time-major ([L, B, ...]) inside, with the K scan directions stacked in front ([K, L, B, ...],
         the backward one time-reversed), so both directions share every op and the scan loop.
         """
-        kernels = fused_inference(hidden_states)
-        if kernels is not None:
-            return self._forward_fused(kernels, hidden_states, valid, steps)
-        convs, x_projs, dt_projs, a_logs, skips = zip(*self._directions())
+        convs, x_projs, dt_projs, a_logs, skips = zip(*self.directions())
         both = self.bidirectional
 
         def per_direction(t: Tensor) -> Tensor:
@@ -335,11 +269,7 @@ class Mamba(nn.Module):
 
         conv_w = _stack_directions([conv.weight.squeeze(1) for conv in convs])  # [K, d, W]
         conv_b = None if self.conv1d.bias is None else _stack_directions([conv.bias for conv in convs])
-        scan_fn, conv_fn = _kernels_for(x)
-        if conv_fn is not None:
-            u = _causal_conv_silu_cuda(conv_fn, per_direction(x), conv_w, conv_b)
-        else:
-            u = _causal_conv_silu_torch(per_direction(x), conv_w, conv_b)  # [K, L, B, d]
+        u = _causal_conv_silu(per_direction(x), conv_w, conv_b)  # [K, L, B, d]
 
         # x_proj and dt_proj of all directions as batched matmuls over [K, L * B, features].
         n_dir, length, batch, d_inner = u.shape
@@ -355,8 +285,7 @@ class Mamba(nn.Module):
         A = -torch.exp(_stack_directions(a_logs))
         D = _stack_directions(skips)
 
-        scan = functools.partial(_selective_scan_cuda, scan_fn) if scan_fn is not None else _selective_scan_torch
-        y = scan(u, delta, A, Bm, Cm, D)
+        y = _selective_scan(u, delta, A, Bm, Cm, D)
         y = y[0] + y[1].flip(0) if both else y[0]  # [L, B, d]
         y = y * F.silu(z)
         if invalid is not None:
@@ -364,36 +293,6 @@ class Mamba(nn.Module):
         if steps is not None:
             return F.linear(_at_steps(y, steps), self.out_proj.weight, self.out_proj.bias)
         return F.linear(y, self.out_proj.weight, self.out_proj.bias).transpose(0, 1).contiguous()
-
-    def _forward_fused(
-        self, kernels: Any, hidden_states: Tensor, valid: Optional[Tensor], steps: Optional[Tensor]
-    ) -> Tensor:
-        """`forward` for CPU inference with the compiled kernels (`polaris_planner.kernels`): the whole
-        mixer in one pass per sequence (`mamba_mixer`), products included, with every intermediate in
-        cache. Same mathematics and masking as `forward`."""
-        batch, length, _ = hidden_states.shape
-        if valid is None:
-            valid = torch.ones(batch, length, dtype=torch.bool)
-        steps = None if steps is None else steps.to(torch.long).contiguous()
-        weights = derived_weights(self, self._kernel_weights)
-        return kernels.mamba_mixer(hidden_states.contiguous(), valid.to(torch.bool).contiguous(), steps, *weights)
-
-    def _kernel_weights(self) -> Tuple[Any, ...]:
-        """`mamba_mixer`'s weights after `steps`: transposed and stacked over the directions, A = -exp(A_log);
-        x_proj's columns padded with zeros to a multiple of 16."""
-        convs, x_projs, dt_projs, a_logs, skips = zip(*self._directions())
-        x_weight_t = _stack_directions([lin.weight.t() for lin in x_projs])  # [K, d, R + 2N]
-        x_weight_t = F.pad(x_weight_t, (0, -x_weight_t.shape[-1] % 16)).contiguous()
-        conv_b = [conv.bias if conv.bias is not None else conv.weight.new_zeros(self.d_inner) for conv in convs]
-        return (
-            self.in_proj.weight.t().contiguous(), self.in_proj.bias,
-            _stack_directions([conv.weight.squeeze(1).t() for conv in convs]).contiguous(),  # [K, W, d]
-            _stack_directions(conv_b).contiguous(), x_weight_t, self.dt_rank,
-            _stack_directions([lin.weight.t() for lin in dt_projs]).contiguous(),  # [K, R, d]
-            _stack_directions([lin.bias for lin in dt_projs]).contiguous(),
-            (-torch.exp(_stack_directions(a_logs))).transpose(1, 2).contiguous(),  # [K, N, d]
-            _stack_directions(skips).contiguous(), self.out_proj.weight.t().contiguous(), self.out_proj.bias,
-        )
 
 
 def _at_steps(time_major: Tensor, steps: Tensor) -> Tensor:

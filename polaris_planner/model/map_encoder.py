@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Any, Tuple
-
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-from polaris_planner.kernels import derived_weights, fused_inference
 from polaris_planner.model.blocks import mlp
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.inputs import map_point_dim
@@ -37,47 +34,17 @@ class PointNet(nn.Module):
 
     def forward(self, points: Tensor, valid: Tensor) -> Tensor:
         """points (E, P, C), valid (E, P) -> (E, out_dim)."""
-        points = _fill_invalid_with_first_valid(points, valid)
-        kernels = fused_inference(points)
-        if kernels is not None:
-            out = self._pool_fused(kernels, points)
-        else:
-            h = self.first(points)
-            pooled = h.amax(dim=1)
-            fuse, norm = self.second[0], self.second[1]
-            w_point, w_pooled = fuse.weight[:, : self.pool_dim], fuse.weight[:, self.pool_dim :]
-            h = F.linear(h, w_point)
-            h += F.linear(pooled, w_pooled, fuse.bias)[:, None, :]
-            out = self.second[3](F.gelu(norm(h))).amax(dim=1)
+        h = self.first(fill_invalid_with_first_valid(points, valid))
+        pooled = h.amax(dim=1)
+        fuse, norm = self.second[0], self.second[1]
+        w_point, w_pooled = fuse.weight[:, : self.pool_dim], fuse.weight[:, self.pool_dim :]
+        h = F.linear(h, w_point)
+        h += F.linear(pooled, w_pooled, fuse.bias)[:, None, :]
+        out = self.second[3](F.gelu(norm(h))).amax(dim=1)
         return torch.where(valid.any(dim=1, keepdim=True), out, 0.0)
 
-    def _pool_fused(self, kernels: Any, points: Tensor) -> Tensor:
-        """The two MLPs and pools of `forward` for CPU inference, element by element in one kernel pass
-        (`pointnet_pool`: no per-point tensor is materialised), with the first MLP's output layer folded
-        into the second's per-point product, which is linear in it: with g the hidden point features,
-        h = W_o g + b_o and W_p h = (W_p W_o) g + W_p b_o, so one product of g with [W_o; W_p W_o] gives
-        both (a quarter fewer multiply-adds per point)."""
-        first_in, first_norm, _, _ = self.first
-        _, norm, _, out = self.second
-        w_in_t, w_stack_t, b_stack, w_pool_t, b_element, w_out_t = derived_weights(self, self._kernel_weights)
-        return kernels.pointnet_pool(
-            points.contiguous(), w_in_t, first_in.bias, first_norm.weight, first_norm.bias, first_norm.eps,
-            w_stack_t, b_stack, w_pool_t, b_element, norm.weight, norm.bias, norm.eps, w_out_t, out.bias,
-        )
 
-    def _kernel_weights(self) -> Tuple[Tensor, ...]:
-        """`pointnet_pool`'s weights: transposed, with the stacked product and its biases folded."""
-        first_in, _, _, first_out = self.first
-        fuse, _, _, out = self.second
-        w_point, w_pooled = fuse.weight[:, : self.pool_dim], fuse.weight[:, self.pool_dim :]
-        stacked_weight = torch.cat([first_out.weight, w_point @ first_out.weight])
-        stacked_bias = torch.cat([first_out.bias, torch.zeros_like(first_out.bias)])
-        element_bias = fuse.bias + F.linear(first_out.bias, w_point)
-        return (first_in.weight.t().contiguous(), stacked_weight.t().contiguous(), stacked_bias,
-                w_pooled.t().contiguous(), element_bias, out.weight.t().contiguous())
-
-
-def _fill_invalid_with_first_valid(points: Tensor, valid: Tensor) -> Tensor:
+def fill_invalid_with_first_valid(points: Tensor, valid: Tensor) -> Tensor:
     """(E, P, C): invalid points replaced by their element's first valid point (duplicates do not
     change a max)."""
     if bool(valid.all()):

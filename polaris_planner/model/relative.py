@@ -20,24 +20,22 @@ Every pair-sized step of a layer depends only on its query row, so the pairs are
 of query rows (`ROW_BLOCK_PAIRS` pairs each) and the edges are kept as a list of such blocks: each
 block's temporaries (~4 MB) stay in cache and are recycled by the allocator, instead of
 10-50 MB tensors that are page-faulted afresh on every call (what made batch 8 slower per sample).
-At CPU inference the compiled kernels go further, one query row at a time: its edge embedding (first
-layer), products, memories, attention and edge update run in cache, and the updated edges are written
-over the old ones.
+The CPU inference engine (`polaris_planner.kernels.engine`) computes the same layer one query row at a
+time in compiled code; this module is the definition it is tested against, and what training runs.
 Parameter names and shapes are those of a plain implementation (`proj_memory.0`, `multihead_attn.*`).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, List, Optional, Tuple
+from typing import List, Optional, Tuple
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-from polaris_planner.kernels import derived_weights, fused_inference, gelu, linear
-from polaris_planner.model.blocks import Linear, mlp
+from polaris_planner.model.blocks import mlp
 
 # Pairs per row block: 8192 pairs x 128 channels x 4 bytes = 4 MB per block tensor. Measured (scene
 # encoder, N = 113, quiet machine, ms per sample): 2048 / 8192 / 32768 pairs / unblocked gave 56 / 55 /
@@ -70,54 +68,42 @@ class RelativeAttentionLayer(nn.Module):
         # Used as a parameter container (in_proj_weight, in_proj_bias, out_proj): the attention itself
         # is computed in folded form below.
         self.multihead_attn = nn.MultiheadAttention(dim, num_heads, dropout=dropout, batch_first=True)
-        self.linear1 = Linear(dim, ff_dim)
-        self.linear2 = Linear(ff_dim, dim)
+        self.linear1 = nn.Linear(dim, ff_dim)
+        self.linear2 = nn.Linear(ff_dim, dim)
         self.norm2 = nn.LayerNorm(dim)
         self.norm3 = nn.LayerNorm(dim)
         self.dropout = nn.Dropout(dropout)
         self.attn_dropout = dropout
 
     def forward(
-        self, query: Tensor, key: Tensor, edges: List[Tensor], blocks: List[slice], key_valid: Optional[Tensor],
-        edge_embed: Optional[nn.Sequential] = None,
+        self, query: Tensor, key: Tensor, edges: List[Tensor], blocks: List[slice], key_valid: Optional[Tensor]
     ) -> Tuple[Tensor, List[Tensor]]:
-        """query (B, Q, D), key (B, N, D), edges: blocks (B, rows, N, E) matching `blocks`; with
-        `edge_embed` (the transformer's edge MLP, for its first layer) the blocks are the edge inputs
-        (B, rows, N, C), which the layer embeds first.
+        """query (B, Q, D), key (B, N, D), edges: embedded edge blocks (B, rows, N, E) matching `blocks`.
 
-        Returns updated queries (B, Q, D) and the updated edge blocks (the inputs when not updating). At
-        CPU inference the edges are embedded row by row inside the kernel pass, and the updated edges
-        are written over the input blocks, which are then returned.
+        Returns updated queries (B, Q, D) and the updated edge blocks (the inputs when not updating).
         """
         b, q_len, d = query.shape
         h, dh = self.num_heads, d // self.num_heads
         memory_linear = self.proj_memory[0]
         e = self.edge_dim
-        key_term = linear(key, memory_linear.weight[:, e:e + d])  # (B, N, D), once per token
-        query_term = linear(query, memory_linear.weight[:, e + d:], memory_linear.bias)  # (B, Q, D)
+        key_term = F.linear(key, memory_linear.weight[:, e:e + d])  # (B, N, D), once per token
+        query_term = F.linear(query, memory_linear.weight[:, e + d:], memory_linear.bias)  # (B, Q, D)
         w_q, w_k, w_v = self.multihead_attn.in_proj_weight.chunk(3, dim=0)
         b_q, _, b_v = self.multihead_attn.in_proj_bias.chunk(3, dim=0)
-        q = linear(query, w_q, b_q).view(b * q_len, h, dh) * (1.0 / math.sqrt(dh))
+        q = F.linear(query, w_q, b_q).view(b * q_len, h, dh) * (1.0 / math.sqrt(dh))
         # Key projection folded into the query: per-head queries in memory space (B, Q, H, D), as one
         # batched product over the heads (cheaper to issue than the einsum at these sizes).
         q_mem = torch.bmm(q.transpose(0, 1), w_k.view(h, dh, d)).transpose(0, 1).reshape(b, q_len, h, d)
-        kernels = fused_inference(query, key, *edges)
-        if kernels is None:
-            if edge_embed is not None:
-                edges = [edge_embed(edge_input) for edge_input in edges]
-            contexts, weight_sums, edges = self._pair_blocks(edges, blocks, key_term, query_term, q_mem, key_valid)
-        else:
-            contexts, weight_sums, edges = self._pair_blocks_fused(kernels, edges, blocks, key_term, query_term,
-                                                                   q_mem, key_valid, edge_embed)
+        contexts, weight_sums, edges = self._pair_blocks(edges, blocks, key_term, query_term, q_mem, key_valid)
         # Value projection after the weighted sum (exact: it is linear); its bias scales with the
         # total weight, which is 1 except under attention dropout.
         context = torch.cat(contexts, dim=1).view(b * q_len, h, d).transpose(0, 1)
         values = torch.bmm(context, w_v.view(h, dh, d).transpose(1, 2)).transpose(0, 1).reshape(b, q_len, h, dh)
         values = values + b_v.view(h, dh) * torch.cat(weight_sums, dim=1)
         out_proj = self.multihead_attn.out_proj
-        attended = linear(values.reshape(b, q_len, d), out_proj.weight, out_proj.bias)
+        attended = F.linear(values.reshape(b, q_len, d), out_proj.weight, out_proj.bias)
         x = self.norm2(query + self.dropout(attended))
-        x = self.norm3(x + self.dropout(self.linear2(self.dropout(gelu(self.linear1(x))))))
+        x = self.norm3(x + self.dropout(self.linear2(self.dropout(F.gelu(self.linear1(x))))))
         return x, edges
 
     def _pair_blocks(
@@ -141,48 +127,6 @@ class RelativeAttentionLayer(nn.Module):
             contexts.append(context)
             weight_sums.append(weight_sum)
         return contexts, weight_sums, (new_edges if self.update_edge else edges)
-
-    def _pair_blocks_fused(
-        self, kernels: Any, edges: List[Tensor], blocks: List[slice], key_term: Tensor, query_term: Tensor,
-        q_mem: Tensor, key_valid: Optional[Tensor], edge_embed: Optional[nn.Sequential],
-    ) -> Tuple[List[Tensor], List[Tensor], List[Tensor]]:
-        """`_pair_blocks` for inference in one kernel pass per block (`relative_layer_rows_`): each query
-        row's edge embedding (with `edge_embed`), products, memories, attention and edge update run
-        while the row is in cache, and the updated edges are written over the old ones."""
-        valid = key_term.new_ones(key_term.shape[:2], dtype=torch.bool) if key_valid is None else key_valid.contiguous()
-        memory_norm = self.proj_memory[1]
-        memory_weight_t, update_weight_t = derived_weights(self, self._transposed_pair_weights)
-        update: Tuple[Any, ...] = (None, None, None, None, 0.0, None, None, 0.0)
-        if self.update_edge:
-            norm = self.proj_edge[1]
-            update = (update_weight_t, self.proj_edge[0].bias, norm.weight, norm.bias, norm.eps,
-                      self.norm_edge.weight, self.norm_edge.bias, self.norm_edge.eps)
-        embed: Tuple[Any, ...] = ()
-        if edge_embed is not None:
-            first, last = edge_embed[0], edge_embed[2]
-            first_t, last_t = derived_weights(
-                edge_embed, lambda: (first.weight.t().contiguous(), last.weight.t().contiguous())
-            )
-            embed = (first_t, first.bias, last_t, last.bias)
-        key_term = key_term.contiguous()
-        contexts, weight_sums, out_edges = [], [], []
-        for rows, edge in zip(blocks, edges):
-            edge_input = None
-            if embed:
-                edge_input, edge = edge.contiguous(), edge.new_empty(edge.shape[:-1] + (self.edge_dim,))
-            context, weight_sum = kernels.relative_layer_rows_(
-                edge, memory_weight_t, key_term, query_term[:, rows].contiguous(), memory_norm.weight,
-                memory_norm.bias, memory_norm.eps, q_mem[:, rows].contiguous(), valid, *update, edge_input, *embed,
-            )
-            contexts.append(context)
-            weight_sums.append(weight_sum)
-            out_edges.append(edge)
-        return contexts, weight_sums, out_edges
-
-    def _transposed_pair_weights(self) -> Tuple[Tensor, Optional[Tensor]]:
-        """The edge projection's and edge update's weights as the kernels' products take them."""
-        memory_weight_t = self.proj_memory[0].weight[:, :self.edge_dim].t().contiguous()
-        return memory_weight_t, (self.proj_edge[0].weight.t().contiguous() if self.update_edge else None)
 
     def _attend(self, q_mem: Tensor, memory: Tensor, mask: Optional[Tensor]) -> Tuple[Tensor, Tensor]:
         """Attention weights of one row block over its memories and the weighted memory sum."""
@@ -218,8 +162,7 @@ class RelativeTransformer(nn.Module):
         the queries' updates layer by layer); edge_input (B, Q, N, E); key_valid (B, N) bool."""
         b, q_len, n, _ = edge_input.shape
         blocks = row_blocks(b, q_len, n)
-        edges = [edge_input[:, rows] for rows in blocks]  # embedded by the first layer
-        for index, layer in enumerate(self.layers):
-            query, edges = layer(query, query if key is None else key, edges, blocks, key_valid,
-                                 edge_embed=self.edge_embed if index == 0 else None)
+        edges = [self.edge_embed(edge_input[:, rows]) for rows in blocks]
+        for layer in self.layers:
+            query, edges = layer(query, query if key is None else key, edges, blocks, key_valid)
         return query

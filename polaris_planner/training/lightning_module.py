@@ -19,6 +19,7 @@ from polaris_planner.checkpoints import CheckpointError, checkpoint_entries, con
 from polaris_planner.contract import PolarisBatch
 from polaris_planner.evaluation.metrics import ForecastMetricConfig, forecast_metrics
 from polaris_planner.features.config import FeatureConfig
+from polaris_planner.kernels.engine import forward_inference
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.outputs import PolarisOutput
 from polaris_planner.model.polaris import Polaris
@@ -95,7 +96,7 @@ class PolarisLightningModule(pl.LightningModule):
 
     def validation_step(self, batch: Any, batch_idx: int) -> None:
         batch = self.polaris_batch(batch)
-        output = self.model(batch)
+        output = forward_inference(self.model, batch)  # no gradient here: the CPU kernels may run
         terms = self.objective(output, batch)
         self._log_terms("val", terms, batch.batch_size, on_step=False)
         scored = batch.target_valid[:, 0].any(dim=-1)

@@ -197,16 +197,13 @@ def test_encoder_leading_invalid_steps_equal_cut_sequence(bidirectional: bool) -
 
 
 @pytest.mark.parametrize("bidirectional", [False, True])
-@pytest.mark.parametrize("inference", [False, True])  # autograd path, and the compiled kernels where built
-def test_encoder_output_at_given_steps_equals_the_full_output_there(bidirectional: bool, inference: bool) -> None:
+def test_encoder_output_at_given_steps_equals_the_full_output_there(bidirectional: bool) -> None:
     torch.manual_seed(0)
     enc = _perturb(MambaEncoder(D_MODEL, num_layers=2, d_state=D_STATE, bidirectional=bidirectional))
     x, valid = _inputs(5, 9), _mask(5, 9)
     steps = torch.tensor([8, 0, 5, 3, 2])  # also an invalid step (row 4 has none valid)
-    context = torch.inference_mode() if inference else torch.enable_grad()
-    with context:
-        full = enc(x, valid)
-        picked = enc(x, valid, steps=steps)
+    full = enc(x, valid)
+    picked = enc(x, valid, steps=steps)
     assert picked.shape == (5, D_MODEL)
     torch.testing.assert_close(picked, full[torch.arange(5), steps], rtol=1e-6, atol=1e-6)
 
@@ -345,57 +342,13 @@ def test_state_dict_and_outputs_match_mamba_ssm() -> None:
 
 @_needs_mamba_ssm_cuda
 @pytest.mark.parametrize("bidirectional", [False, True])
-def test_cuda_kernels_mask_like_the_cpu_scan(bidirectional: bool) -> None:
+def test_cuda_masks_like_the_cpu(bidirectional: bool) -> None:
     m = _make(bidirectional)
     x, valid = _inputs(5, 9), _mask(5, 9)
     with torch.no_grad():
         cpu = m(x, valid)
         gpu = m.cuda()(x.cuda(), valid.cuda()).cpu()
     torch.testing.assert_close(gpu, cpu, rtol=1e-4, atol=1e-4)
-
-
-def _fake_selective_scan_fn(
-    u: Tensor,
-    delta: Tensor,
-    A: Tensor,
-    B: Tensor,
-    C: Tensor,
-    D: Tensor,
-    z: Optional[Tensor] = None,
-    delta_bias: Optional[Tensor] = None,
-    delta_softplus: bool = False,
-) -> Tensor:
-    """mamba_ssm's selective_scan_fn contract (u, delta [b, d, L]; A [d, N]; B, C [b, N, L]; D [d]),
-    restricted to how Mamba calls it: delta already final, no gate."""
-    assert z is None and delta_bias is None and not delta_softplus
-    assert A.dtype == torch.float32 and D.dtype == torch.float32
-    h = u.new_zeros(u.shape[0], u.shape[1], A.shape[1])
-    ys = []
-    for t in range(u.shape[2]):
-        h = torch.exp(delta[:, :, t, None] * A) * h + (delta[:, :, t] * u[:, :, t])[..., None] * B[:, None, :, t]
-        ys.append((h * C[:, None, :, t]).sum(-1))
-    return torch.stack(ys, dim=-1) + D[:, None] * u
-
-
-def _fake_causal_conv1d_fn(x: Tensor, weight: Tensor, bias: Optional[Tensor], activation: str) -> Tensor:
-    """causal_conv1d_fn's contract: x [b, d, L], weight [d, W], bias [d]."""
-    assert activation == "silu"
-    width = weight.shape[-1]
-    out = F.conv1d(x, weight[:, None, :], bias, padding=width - 1, groups=x.shape[1])[..., : x.shape[-1]]
-    return F.silu(out)
-
-
-@pytest.mark.parametrize("bidirectional", [False, True])
-def test_kernel_path_layouts_on_cpu(bidirectional: bool, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The CUDA branch (layout changes, per-direction kernel calls, pre-masked delta) run on CPU with
-    stand-ins that follow the kernels' documented contracts: it must equal the pure-PyTorch branch."""
-    m = _make(bidirectional)
-    x, valid = _inputs(5, 9), _mask(5, 9)
-    with torch.no_grad():
-        expected = m(x, valid)
-        monkeypatch.setattr(mamba, "_kernels_for", lambda _: (_fake_selective_scan_fn, _fake_causal_conv1d_fn))
-        got = m(x, valid)
-    torch.testing.assert_close(got, expected, rtol=0, atol=1e-5)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -426,9 +379,7 @@ def test_no_grad_forward_equals_autograd_forward(bidirectional: bool) -> None:
     graph = m(x.requires_grad_(), valid)
     assert graph.requires_grad
     assert torch.equal(inference, fast)
-    # Without a graph to record, the compiled CPU scan may run instead of the PyTorch one: the same
-    # mathematics, rounded in another order.
-    torch.testing.assert_close(fast, graph.detach(), rtol=1e-5, atol=1e-5)
+    assert torch.equal(fast, graph.detach())  # the same ops; only the state kept for the backward differs
 
 
 @pytest.mark.parametrize("bidirectional", [False, True])

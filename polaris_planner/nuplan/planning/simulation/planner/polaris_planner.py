@@ -44,7 +44,7 @@ from nuplan.planning.simulation.trajectory.interpolated_trajectory import Interp
 from polaris_planner.checkpoints import DEFAULT_CHECKPOINT, CheckpointError, PolarisCheckpoint, load_model
 from polaris_planner.contract import PolarisSample, collate
 from polaris_planner.features.augment import drop_ego_history
-from polaris_planner.kernels import cpu_kernels
+from polaris_planner.kernels.engine import InferenceEngine
 from polaris_planner.model.outputs import PolarisOutput
 from polaris_planner.nuplan.planning.simulation.planner.trajectory_conversion import (
     ConversionConfig,
@@ -82,8 +82,12 @@ def resolve_device(requested: str) -> torch.device:
 
 
 @functools.lru_cache(maxsize=_SHARED_MODELS)
-def _shared_model(path: str, modified_ns: int, device: str) -> Tuple[torch.nn.Module, PolarisCheckpoint]:
-    """One network per checkpoint file (and version of it) and device in a process.
+def _shared_model(
+    path: str, modified_ns: int, device: str
+) -> Tuple[torch.nn.Module, InferenceEngine, PolarisCheckpoint]:
+    """One network (and its inference engine) per checkpoint file (and version of it) and device in a
+    process. Building the engine builds the CPU kernels the first time on a machine (or loads them), so
+    that this happens here, not inside the first step.
 
     The devkit builds one planner per scenario in the main process before running any of them, so
     without sharing a 1,000-scenario benchmark would hold 1,000 copies of the network. Inference does not
@@ -91,7 +95,7 @@ def _shared_model(path: str, modified_ns: int, device: str) -> Tuple[torch.nn.Mo
     """
     model, checkpoint = load_model(path, device)
     check_compatible(checkpoint)
-    return model, checkpoint
+    return model, InferenceEngine(model), checkpoint
 
 
 def check_compatible(checkpoint: PolarisCheckpoint) -> None:
@@ -130,8 +134,9 @@ class PolarisPlanner(AbstractPlanner):
     def _load(self) -> None:
         path = self.checkpoint_path
         modified = path.stat().st_mtime_ns if path.is_file() else -1  # loading names what is wrong otherwise
-        model, checkpoint = _shared_model(str(path.resolve()), modified, str(self.device))
+        model, engine, checkpoint = _shared_model(str(path.resolve()), modified, str(self.device))
         self._model = model
+        self._engine = engine
         self._builder = PolarisFeatureBuilder(checkpoint.feature_config, self.nuplan_config)
 
     def _reset_stats(self) -> None:
@@ -155,6 +160,7 @@ class PolarisPlanner(AbstractPlanner):
         self.conversion = ConversionConfig(**arguments["conversion"])
         self.nuplan_config = NuplanFeatureConfig(map_refresh_distance=arguments["map_refresh_distance"])
         self._model: Optional[torch.nn.Module] = None
+        self._engine: Optional[InferenceEngine] = None
         self._builder: Optional[PolarisFeatureBuilder] = None
         self._initialization: Optional[PlannerInitialization] = None
         self._reset_stats()
@@ -178,14 +184,12 @@ class PolarisPlanner(AbstractPlanner):
             retain_freed_memory()  # process-wide, like the thread count: see polaris_planner.runtime
         if self._model is None:
             self._load()
-        if self.device.type == "cpu":
-            cpu_kernels()  # built (first time on a machine) or loaded now, not inside the first step
         self._initialization = initialization
 
     # ---------------------------------------------------------------------------------- steps
 
     def compute_planner_trajectory(self, current_input: PlannerInput) -> AbstractTrajectory:
-        if self._initialization is None or self._model is None or self._builder is None:
+        if self._initialization is None or self._engine is None or self._builder is None:
             raise RuntimeError("PolarisPlanner.compute_planner_trajectory called before initialize()")
         current: EgoState = current_input.history.current_state[0]
         started = time.perf_counter()
@@ -201,7 +205,7 @@ class PolarisPlanner(AbstractPlanner):
         self._feature_runtimes.append(features_done - started)
         try:
             with torch.inference_mode():
-                network = self._read_output(self._model(batch))
+                network = self._read_output(self._engine(batch))
         except Exception as error:
             self._inference_runtimes.append(time.perf_counter() - features_done)
             return self._fallback(current_input, current, "the network failed", error)

@@ -19,6 +19,7 @@ from nuplan.planning.training.preprocessing.features.trajectory import Trajector
 
 from polaris_planner.evaluation.paths import path_headings
 from polaris_planner.features.config import FeatureConfig
+from polaris_planner.kernels.engine import forward_inference
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.model.polaris import Polaris
 from polaris_planner.nuplan.planning.training.preprocessing.feature_builders.polaris_feature_builder import (
@@ -73,6 +74,6 @@ class PolarisModelWrapper(TorchModuleWrapper):
         if not isinstance(feature, PolarisFeature):
             raise TypeError(f"features[{FEATURE_NAME!r}] must be a PolarisFeature, got {type(feature).__name__}")
         batch = feature.batch().to(next(self.polaris.parameters()).device)
-        xy = self.polaris(batch).top_mode().cartesian
+        xy = forward_inference(self.polaris, batch).top_mode().cartesian  # the kernels where no gradient is recorded
         heading = torch.as_tensor(path_headings(xy.detach().cpu().numpy()), dtype=xy.dtype, device=xy.device)
         return {TARGET_NAME: Trajectory(data=torch.cat([xy, heading[..., None]], dim=-1))}
