@@ -7,15 +7,15 @@ whose scan PyTorch runs as five small ops per time step. `cpu_kernels.cpp` compu
 query row by query row, the PointNets element by element and each Mamba mixer sequence by sequence,
 products included, so that each block is finished while it is in cache (the scan with its state in
 L1); `inference_linear` sends the remaining products to oneDNN or, over a few rows, to the kernels'
-own loop. They are used only where no gradient is recorded (`torch.no_grad` / `torch.inference_mode`,
-as in the planner and evaluation), on float32 CPU tensors; training and everything else take the
-PyTorch path, which the tests compare them against. Measured speed: docs/network.md.
+own loop. Only the inference engine (`engine.py`) calls them, where no gradient is recorded, on
+float32 CPU tensors; the network's modules (`polaris_planner.model`) are plain PyTorch, what training
+runs and what the tests compare the engine against. Measured speed: docs/network.md.
 
 The source is compiled by `torch.utils.cpp_extension` (a C++ compiler with OpenMP and `ninja`
 are needed: the `ninja` package is a dependency) for this machine's instruction set, once per
 machine, into PyTorch's extension cache (`TORCH_EXTENSIONS_DIR`, by default
 `~/.cache/torch_extensions`): about 25 s the first time, then a fraction of a second per
-process. Where it cannot be built, a warning says why and the PyTorch path runs: results are the same
+process. Where it cannot be built, a warning says why and the PyTorch modules run: results are the same
 to float rounding, only slower. `POLARIS_CPU_KERNELS=0` in the environment turns the kernels off.
 """
 

@@ -137,12 +137,13 @@ def relative_transformer(ops: Any, module: RelativeTransformer, query: Tensor, k
         return type(module).forward(module, query, key, edge_input, key_valid)
     b, q_len, n, _ = edge_input.shape
     blocks = row_blocks(b, q_len, n)
-    edges = [edge_input[:, rows] for rows in blocks]
-    for index, layer in enumerate(module.layers):
-        embedding = derived_weights(module.edge_embed, lambda: embedding_weights(module.edge_embed)) \
-            if index == 0 else None
+    edges = [edge_input[:, rows] for rows in blocks]  # embedded by the first layer's pass
+    embedding: Optional[EdgeEmbeddingWeights] = derived_weights(
+        module.edge_embed, lambda: embedding_weights(module.edge_embed))
+    for layer in module.layers:
         query, edges = relative_layer(ops, layer, query, query if key is None else key, edges, blocks, key_valid,
                                       embedding)
+        embedding = None
     return query
 
 

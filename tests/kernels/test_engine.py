@@ -8,7 +8,9 @@ import threading
 import pytest
 import torch
 
+from polaris_planner.checkpoints import DEFAULT_CHECKPOINT, load_model
 from polaris_planner.contract import collate, empty_sample
+from polaris_planner.evaluation.frames import scenario_frames
 from polaris_planner.kernels import engine
 from polaris_planner.kernels.engine import InferenceEngine, forward_inference
 from polaris_planner.model.config import PolarisConfig
@@ -16,6 +18,7 @@ from polaris_planner.model.mamba import Mamba
 from polaris_planner.model.map_encoder import PointNet
 from polaris_planner.model.polaris import Polaris
 from polaris_planner.model.relative import RelativeTransformer
+from polaris_planner.worlds import generate_scenario
 from tests.kernels.conftest import needs_kernels
 
 
@@ -204,3 +207,23 @@ def test_forward_inference_is_the_engine_without_a_gradient_and_the_model_with_o
     with torch.inference_mode():
         assert torch.equal(forward_inference(model, batch).final.cartesian, _infer(model, batch).final.cartesian)
     assert torch.equal(forward_inference(model, batch).final.cartesian, model(batch).final.cartesian)
+
+
+@needs_kernels
+@pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="the shipped checkpoint is not installed")
+def test_the_shipped_network_on_world_frames_gives_the_plain_modules_numbers() -> None:
+    """Real features (a procedural world's frames, batch 1 as the planner runs it and batch 8): every
+    stage and the agents' futures as the plain modules give them, to float rounding."""
+    model, checkpoint = load_model(DEFAULT_CHECKPOINT)
+    model.float().eval()
+    frames = scenario_frames(generate_scenario("starting_left_turn", 2), checkpoint.feature_config)
+    runner = InferenceEngine(model)
+    for chosen in (frames[5:6], frames[10:18]):
+        batch = collate([frame.sample for frame in chosen])
+        with torch.no_grad():
+            plain = model(batch)
+            fused = runner(batch)
+        for got, expected in zip(fused.stages, plain.stages):
+            torch.testing.assert_close(got.cartesian, expected.cartesian, rtol=0, atol=2e-3)
+            torch.testing.assert_close(got.logits, expected.logits, rtol=0, atol=1e-4)
+        torch.testing.assert_close(fused.agents_cartesian, plain.agents_cartesian, rtol=0, atol=2e-3)
