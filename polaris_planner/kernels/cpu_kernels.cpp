@@ -395,7 +395,7 @@ inline void row_product(const float* a, int64_t M, int64_t K, const float* b, in
 }
 
 // A PointNet over map elements, element by element with every intermediate in cache (see
-// map_encoder.PointNet._pool_fused for the algebra): g = GELU(LN_1(W_in p + b_in)) per point;
+// engine.PointNetWeights for the algebra): g = GELU(LN_1(W_in p + b_in)) per point;
 // [h, t] = W_stack g + b_stack, h the first MLP's output and t the second MLP's per-point term; the
 // element term W_pool max_p(h) + b_element; out = max_p(W_out GELU(LN_2(t + element term)) + b_out).
 // points [E, P, C] (invalid points already filled with valid ones); the weights transposed: w_in_t
