@@ -26,6 +26,7 @@ from polaris_planner.av2.metrics import forecast_metrics, multi_agent_metrics
 from polaris_planner.av2.submission import ScenarioPrediction
 from polaris_planner.checkpoints import CheckpointError, load_checkpoint
 from polaris_planner.geometry.polar import from_local_frame
+from polaris_planner.kernels.engine import InferenceEngine
 from polaris_planner.model.polaris import Polaris
 
 
@@ -58,13 +59,14 @@ def predict(
     if not dataset.with_meta:
         raise ValueError("predict needs an Av2Dataset made with with_meta=True")
     device = next(model.parameters()).device
+    engine = InferenceEngine(model)
     was_training = model.training
     model.eval()
     batches = DataLoader(dataset, batch_size=loader.batch_size, shuffle=False, num_workers=loader.num_workers,
                          collate_fn=collate_with_meta)
     try:
         for batch, metas in tqdm(batches, desc="av2 predict", unit="batch", disable=not progress):
-            final = model(batch.to(device)).final
+            final = engine(batch.to(device)).final
             modes = final.cartesian.float().cpu().numpy()
             probs = final.probabilities.double().cpu().numpy()
             target = batch.target_xy[:, 0].numpy()
