@@ -16,20 +16,47 @@ sequence with those k steps cut off; the backward direction treats trailing inva
 Inputs at invalid steps never reach valid outputs, but must be finite for parameter gradients.
 
 The scan is `_SelectiveScan`, an autograd Function (forward and hand-written backward) that runs on any
-device; training runs it. A compiled training kernel (a fused forward and backward) would replace it
+device; training on the CPU runs it. On CUDA tensors, where `mamba_ssm` (and `causal_conv1d`) are
+importable, their differentiable kernels do the scan (and the convolution) behind the same contract,
+as `mamba_ssm.Mamba` itself does. A compiled training kernel (a fused forward and backward) would replace it
 there, behind the same contract. CPU inference may run the whole mixer in compiled code instead
 (`polaris_planner.kernels.engine`), tested against this module.
 """
 
 from __future__ import annotations
 
+import functools
 import math
-from typing import List, Optional, Sequence, Tuple
+from typing import Callable, List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
+
+ScanFn = Callable[..., Tensor]
+ConvFn = Callable[..., Tensor]
+
+
+@functools.lru_cache(maxsize=1)
+def _cuda_kernels() -> Tuple[Optional[ScanFn], Optional[ConvFn]]:
+    """(selective_scan_fn, causal_conv1d_fn) or None each; imported lazily, only once CUDA is in use,
+    because importing mamba_ssm pulls in triton and fails on machines built without its extension."""
+    try:
+        from mamba_ssm.ops.selective_scan_interface import selective_scan_fn
+    except Exception:  # not installed, or installed without its compiled CUDA extension
+        selective_scan_fn = None
+    try:
+        from causal_conv1d import causal_conv1d_fn
+    except Exception:
+        causal_conv1d_fn = None
+    return selective_scan_fn, causal_conv1d_fn
+
+
+def _kernels_for(x: Tensor) -> Tuple[Optional[ScanFn], Optional[ConvFn]]:
+    """The library kernels to use for tensors like x: only CUDA tensors have any."""
+    return _cuda_kernels() if x.is_cuda else (None, None)
+
 
 def _stack_directions(tensors: Sequence[Tensor]) -> Tensor:
     """torch.stack over the scan directions: [K, ...]; for the usual single direction a view, not a copy."""
@@ -171,6 +198,41 @@ def _selective_scan(u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: Tensor,
     return torch.addcmul(y, u_t, D.unsqueeze(1)).transpose(0, 1)
 
 
+def _selective_scan_cuda(
+    scan_fn: ScanFn, u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: Tensor, D: Tensor
+) -> Tensor:
+    """Same contract as `_selective_scan`, one mamba_ssm kernel call per direction (its layout [B, d, L])."""
+    outs = []
+    for k in range(u.shape[0]):
+        out = scan_fn(
+            u[k].permute(1, 2, 0).contiguous(),
+            delta[k].permute(1, 2, 0).contiguous(),
+            A[k].float().contiguous(),
+            Bm[k].permute(1, 2, 0).contiguous(),
+            Cm[k].permute(1, 2, 0).contiguous(),
+            D[k].float(),
+            z=None,
+            delta_bias=None,
+            delta_softplus=False,
+        )
+        outs.append(out.permute(2, 0, 1))  # [B, d, L] -> [L, B, d]
+    return torch.stack(outs)
+
+
+def _causal_conv_silu_cuda(conv_fn: ConvFn, x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
+    """Same contract as `_causal_conv_silu`, one causal_conv1d kernel call per direction."""
+    outs = []
+    for k in range(x.shape[0]):
+        out = conv_fn(
+            x[k].permute(1, 2, 0).contiguous(),
+            weight[k].contiguous(),
+            None if bias is None else bias[k].contiguous(),
+            activation="silu",
+        )
+        outs.append(out.permute(2, 0, 1))
+    return torch.stack(outs)
+
+
 class Mamba(nn.Module):
     """Selective SSM block with `mamba_ssm.Mamba`'s parameters; `bidirectional` adds the Polaris fork's
     backward direction, combined as in the fork: out_proj((y_fwd + flip(y_bwd(flip(x)))) * silu(z)),
@@ -269,7 +331,11 @@ class Mamba(nn.Module):
 
         conv_w = _stack_directions([conv.weight.squeeze(1) for conv in convs])  # [K, d, W]
         conv_b = None if self.conv1d.bias is None else _stack_directions([conv.bias for conv in convs])
-        u = _causal_conv_silu(per_direction(x), conv_w, conv_b)  # [K, L, B, d]
+        scan_fn, conv_fn = _kernels_for(hidden_states)
+        if conv_fn is None:
+            u = _causal_conv_silu(per_direction(x), conv_w, conv_b)  # [K, L, B, d]
+        else:
+            u = _causal_conv_silu_cuda(conv_fn, per_direction(x), conv_w, conv_b)
 
         # x_proj and dt_proj of all directions as batched matmuls over [K, L * B, features].
         n_dir, length, batch, d_inner = u.shape
@@ -285,7 +351,10 @@ class Mamba(nn.Module):
         A = -torch.exp(_stack_directions(a_logs))
         D = _stack_directions(skips)
 
-        y = _selective_scan(u, delta, A, Bm, Cm, D)
+        if scan_fn is None:
+            y = _selective_scan(u, delta, A, Bm, Cm, D)
+        else:
+            y = _selective_scan_cuda(scan_fn, u, delta, A, Bm, Cm, D)
         y = y[0] + y[1].flip(0) if both else y[0]  # [L, B, d]
         y = y * F.silu(z)
         if invalid is not None:

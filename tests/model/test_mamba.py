@@ -351,6 +351,50 @@ def test_cuda_masks_like_the_cpu(bidirectional: bool) -> None:
     torch.testing.assert_close(gpu, cpu, rtol=1e-4, atol=1e-4)
 
 
+def _fake_selective_scan_fn(
+    u: Tensor,
+    delta: Tensor,
+    A: Tensor,
+    B: Tensor,
+    C: Tensor,
+    D: Tensor,
+    z: Optional[Tensor] = None,
+    delta_bias: Optional[Tensor] = None,
+    delta_softplus: bool = False,
+) -> Tensor:
+    """mamba_ssm's selective_scan_fn contract (u, delta [b, d, L]; A [d, N]; B, C [b, N, L]; D [d]),
+    restricted to how Mamba calls it: delta already final, no gate."""
+    assert z is None and delta_bias is None and not delta_softplus
+    assert A.dtype == torch.float32 and D.dtype == torch.float32
+    h = u.new_zeros(u.shape[0], u.shape[1], A.shape[1])
+    ys = []
+    for t in range(u.shape[2]):
+        h = torch.exp(delta[:, :, t, None] * A) * h + (delta[:, :, t] * u[:, :, t])[..., None] * B[:, None, :, t]
+        ys.append((h * C[:, None, :, t]).sum(-1))
+    return torch.stack(ys, dim=-1) + D[:, None] * u
+
+
+def _fake_causal_conv1d_fn(x: Tensor, weight: Tensor, bias: Optional[Tensor], activation: str) -> Tensor:
+    """causal_conv1d_fn's contract: x [b, d, L], weight [d, W], bias [d]."""
+    assert activation == "silu"
+    width = weight.shape[-1]
+    out = F.conv1d(x, weight[:, None, :], bias, padding=width - 1, groups=x.shape[1])[..., : x.shape[-1]]
+    return F.silu(out)
+
+
+@pytest.mark.parametrize("bidirectional", [False, True])
+def test_cuda_kernel_path_layouts_on_cpu(bidirectional: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The CUDA branch (layout changes, per-direction kernel calls, pre-masked delta) run on CPU with
+    stand-ins that follow the kernels' documented contracts: it must equal the PyTorch scan."""
+    m = _make(bidirectional)
+    x, valid = _inputs(5, 9), _mask(5, 9)
+    with torch.no_grad():
+        expected = m(x, valid)
+        monkeypatch.setattr(mamba, "_kernels_for", lambda _: (_fake_selective_scan_fn, _fake_causal_conv1d_fn))
+        got = m(x, valid)
+    torch.testing.assert_close(got, expected, rtol=0, atol=1e-5)
+
+
 # ---------------------------------------------------------------------------------------------------
 # (e) gradients; (f) no-grad forward == autograd forward, hand-written backward == autograd
 # ---------------------------------------------------------------------------------------------------
