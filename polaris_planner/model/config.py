@@ -13,6 +13,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Dict, Literal
 
+from polaris_planner.time_sampling import AV2_FUTURE, AV2_HISTORY, FUTURE_STEPS, HISTORY_STEPS
+
 Coordinates = Literal["polar", "cartesian"]
 Attention = Literal["relative", "vanilla"]
 LossCoordinates = Literal["polar", "cartesian", "both"]
@@ -55,8 +57,8 @@ class PolarisConfig:
     drop_path: float = 0.2  # stochastic depth of the decoder blocks (authors' release)
 
     # --- sequence lengths and counts ---
-    history_steps: int = 50  # Argoverse 2: 5 s at 10 Hz
-    future_steps: int = 60  # Argoverse 2: 6 s at 10 Hz
+    history_steps: int = AV2_HISTORY.num_steps  # Argoverse 2: 5 s at 10 Hz
+    future_steps: int = AV2_FUTURE.num_steps  # Argoverse 2: 6 s at 10 Hz
     num_modes: int = 6
     num_agent_types: int = 4  # contract.AgentType
     num_map_types: int = 3  # contract.MapElementType
@@ -154,7 +156,8 @@ class PolarisConfig:
     @classmethod
     def argoverse2(cls, **overrides: Any) -> "PolarisConfig":
         """The paper's Argoverse 2 setting: 5 s history (50 steps), 6 s future (60 steps)."""
-        return cls(**{"history_steps": 50, "future_steps": 60, "map_attributes": False, **overrides})
+        return cls(**{"history_steps": AV2_HISTORY.num_steps, "future_steps": AV2_FUTURE.num_steps, "map_attributes": False,
+                      **overrides})
 
     @classmethod
     def nuplan(cls, **overrides: Any) -> "PolarisConfig":
@@ -164,5 +167,5 @@ class PolarisConfig:
         planning horizon at 10 Hz (ours); map attributes on, since a planner must see the route, speed
         limits and traffic lights (ours); the route's light reaches the mode queries directly (ours).
         """
-        return cls(**{"history_steps": 21, "future_steps": 80, "map_attributes": True, "route_light_query": True,
-                      **overrides})
+        return cls(**{"history_steps": HISTORY_STEPS + 1, "future_steps": FUTURE_STEPS, "map_attributes": True,
+                      "route_light_query": True, **overrides})
