@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from polaris_planner.scoring.scene import EgoRollouts
+from polaris_planner.time_sampling import DT
 
 if TYPE_CHECKING:
     from nuplan.common.actor_state.vehicle_parameters import VehicleParameters
@@ -57,7 +58,7 @@ class TrackerModel:
         (tests/nuplan/planning/test_tracking_rollout.py checks them against `from_devkit`)."""
         return cls(
             q_longitudinal=10.0, r_longitudinal=1.0, q_lateral=np.array([1.0, 10.0, 0.0]), r_lateral=1.0,
-            dt=0.1, horizon=10, jerk_penalty=1e-4, curvature_rate_penalty=1e-2,
+            dt=DT, horizon=10, jerk_penalty=1e-4, curvature_rate_penalty=1e-2,
             stopping_gain=0.5, stopping_velocity=0.2, wheel_base=float(wheel_base),
             max_steering_angle=math.pi / 3, accel_time_constant=0.2, steering_time_constant=0.05,
             initial_curvature_penalty=1e-10,
