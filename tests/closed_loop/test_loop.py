@@ -23,7 +23,7 @@ from polaris_planner.time_sampling import HISTORY_STEPS
 from polaris_planner.worlds.expert import WorldExpert
 from tests.worlds.conftest import generated
 
-from .conftest import TRAIN_WORLDS, VAL_WORLDS
+from tests.closed_loop.conftest import TRAIN_WORLDS, VAL_WORLDS
 
 
 def _config(tmp: Path, world_folders, weights: Path, **overrides) -> DaggerConfig:
