@@ -99,9 +99,14 @@ class _SelectiveScan(torch.autograd.Function):
     the chunks last to first: it rebuilds the chunk's states from its boundary state, runs the adjoint
     recurrence g_t = C_t dy_t + a_{t+1} g_{t+1} backwards through it, and reduces the chunk's
     gradients with a few vectorised ops, reusing the same chunk buffers.
+
+    Under CPU autocast its inputs are cast to float32 and autocast is off inside (the state accumulates
+    over every step, and mamba_ssm's kernels keep it in float32 too), so its `out=` buffers match its
+    inputs; without autocast the decorators change nothing.
     """
 
     @staticmethod
+    @torch.amp.custom_fwd(device_type="cpu", cast_inputs=torch.float32)
     def forward(  # type: ignore[override]
         ctx, u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: Tensor, for_backward: bool
     ) -> Tensor:
@@ -129,6 +134,7 @@ class _SelectiveScan(torch.autograd.Function):
 
     @staticmethod
     @torch.autograd.function.once_differentiable
+    @torch.amp.custom_bwd(device_type="cpu")
     def backward(  # type: ignore[override]
         ctx, grad_y: Tensor
     ) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor, None]:
@@ -183,19 +189,22 @@ def _selective_scan(u: Tensor, delta: Tensor, A: Tensor, Bm: Tensor, Cm: Tensor,
     """y_t = C_t . h_t + D u_t with h_t = exp(delta_t A) h_{t-1} + delta_t B_t u_t, h_{-1} = 0.
 
     u, delta [K, L, B, d]; A [K, d, N]; Bm, Cm [K, L, B, N]; D [K, d] -> y [K, L, B, d], run
-    time-major so that every step of the recurrence reads contiguous memory.
+    time-major so that every step of the recurrence reads contiguous memory. Computed in A's precision,
+    at least float32 (under bf16 autocast the projections feeding it are bfloat16, A is float32); for
+    inputs already in that precision the casts are no-ops.
     """
     for_backward = torch.is_grad_enabled() and any(t.requires_grad for t in (u, delta, A, Bm, Cm))
-    u_t = u.transpose(0, 1).contiguous()
+    dtype = torch.promote_types(A.dtype, torch.float32)
+    u_t = u.transpose(0, 1).to(dtype).contiguous()
     y = _SelectiveScan.apply(
         u_t,
-        delta.transpose(0, 1).contiguous(),
-        A.transpose(1, 2).unsqueeze(1).contiguous(),
-        Bm.transpose(0, 1).contiguous(),
-        Cm.transpose(0, 1).contiguous(),
+        delta.transpose(0, 1).to(dtype).contiguous(),
+        A.transpose(1, 2).unsqueeze(1).to(dtype).contiguous(),
+        Bm.transpose(0, 1).to(dtype).contiguous(),
+        Cm.transpose(0, 1).to(dtype).contiguous(),
         for_backward,
     )
-    return torch.addcmul(y, u_t, D.unsqueeze(1)).transpose(0, 1)
+    return torch.addcmul(y, u_t, D.unsqueeze(1).to(dtype)).transpose(0, 1)
 
 
 def _selective_scan_cuda(
