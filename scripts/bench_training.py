@@ -13,19 +13,31 @@ modules (module hooks; "rest" is the step's time outside them: input features, g
 bookkeeping), the objective, gradient clipping and the AdamW step, the allocator's minor page faults
 per step, and reading + collating one batch from a real feature cache (built from a few procedural
 scenarios unless `--cache DIR` names one), with the loader's reads and its collation apart.
+
+`--baseline-rev REV` times this tree against git revision REV side by side: REV's files are exported
+(`git archive`, into a temporary folder; the repository's worktrees are left alone) and both trees run
+this benchmark with the same settings in subprocesses, alternating A/B `--repeats` times, so that both
+see the same load; it prints both medians of samples/s and their ratio (current / baseline).
+Options only this tree knows (`--precision`) apply to the current tree alone:
+
+    python scripts/bench_training.py --baseline-rev main --repeats 3 --steps 3 [--precision bf16-mixed]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import resource
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, Iterator, List, Optional, Sequence
 
 import numpy as np
 import torch
@@ -149,7 +161,18 @@ def timed(clock: Dict[str, float], key: str, work: Callable):
     return result
 
 
-def breakdown(module: PolarisLightningModule, optimizer: torch.optim.Optimizer, batch, steps: int) -> Dict[str, object]:
+PRECISIONS = ("32-true", "bf16-mixed")
+
+
+def autocast(precision: str) -> torch.autocast:
+    """What Lightning's `precision` runs the forward and the objective under on the CPU."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16-mixed")
+
+
+def breakdown(module: PolarisLightningModule, optimizer: torch.optim.Optimizer, batch, steps: int,
+              precision: str = "32-true") -> Dict[str, object]:
     """Median per-step seconds of every part of an optimiser step (see the module docstring)."""
     timer = ModuleTimer(module.model)
     per_step: Dict[str, List[float]] = defaultdict(list)
@@ -158,8 +181,9 @@ def breakdown(module: PolarisLightningModule, optimizer: torch.optim.Optimizer, 
         timer.reset()
         clock: Dict[str, float] = defaultdict(float)
         faults_before, start = _page_faults(), time.perf_counter()
-        output = timed(clock, "forward", lambda: module.model(batch))
-        loss = timed(clock, "objective", lambda: module.objective(output, batch)["loss"])
+        with autocast(precision):
+            output = timed(clock, "forward", lambda: module.model(batch))
+            loss = timed(clock, "objective", lambda: module.objective(output, batch)["loss"])
         optimizer.zero_grad(set_to_none=True)
         timed(clock, "backward", loss.backward)
         timed(clock, "clip_gradients", lambda: clip_gradients(module.model.parameters(), module.optim_config))
@@ -210,7 +234,7 @@ def data_loading(batch_size: int, features: FeatureConfig, cache: Optional[Path]
 
 
 def bench(batch_size: int, steps: int, warmup: int, cartesian: bool, features: FeatureConfig,
-          with_breakdown: bool = False) -> Dict[str, object]:
+          with_breakdown: bool = False, precision: str = "32-true") -> Dict[str, object]:
     config = PolarisConfig.nuplan(coordinates="cartesian") if cartesian else PolarisConfig.nuplan()
     module = PolarisLightningModule(config, features, OptimConfig(warmup_steps=10, total_steps=1000))
     module.train()
@@ -221,7 +245,8 @@ def bench(batch_size: int, steps: int, warmup: int, cartesian: bool, features: F
     cpu: List[float] = []
     for step in range(warmup + steps):
         start, start_cpu = time.perf_counter(), time.process_time()
-        loss = module.objective(module.model(batch), batch)["loss"]
+        with autocast(precision):
+            loss = module.objective(module.model(batch), batch)["loss"]
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         clip_gradients(module.model.parameters(), module.optim_config)
@@ -238,7 +263,7 @@ def bench(batch_size: int, steps: int, warmup: int, cartesian: bool, features: F
         "samples_per_s": round(batch_size / median, 2),
     }
     if with_breakdown:
-        result["breakdown"] = breakdown(module, optimizer, batch, steps)
+        result["breakdown"] = breakdown(module, optimizer, batch, steps, precision)
     return result
 
 
@@ -255,6 +280,87 @@ def print_breakdown(parts: Dict[str, object], data: Dict[str, object]) -> None:
           f"read {data['read_s']} s, collate {data['collate_s']} s")
 
 
+REPOSITORY = Path(__file__).resolve().parents[1]
+# The options both trees get as they are; the others (--precision) only the current tree knows.
+SHARED_OPTIONS = ("batch_size", "threads", "steps", "warmup", "max_agents", "max_map_elements")
+
+
+@contextlib.contextmanager
+def exported_revision(rev: str, repository: Path = REPOSITORY) -> Iterator[Path]:
+    """REV's tracked files in a temporary folder (removed afterwards); a bad REV is a clear error."""
+    resolved = subprocess.run(["git", "-C", str(repository), "rev-parse", "--verify", f"{rev}^{{commit}}"],
+                              capture_output=True, text=True)
+    if resolved.returncode:
+        raise ValueError(f"--baseline-rev {rev!r} is not a commit of {repository}: {resolved.stderr.strip()}")
+    with tempfile.TemporaryDirectory(prefix="bench_training_baseline_") as folder:
+        archive = subprocess.run(["git", "-C", str(repository), "archive", resolved.stdout.strip()],
+                                 capture_output=True, check=True).stdout
+        subprocess.run(["tar", "-x", "-C", folder], input=archive, check=True)
+        yield Path(folder)
+
+
+def shared_arguments(args: argparse.Namespace) -> List[str]:
+    """The command-line options of `SHARED_OPTIONS` as `args` holds them, plus --cartesian if set."""
+    flags = [f"--{name.replace('_', '-')}={getattr(args, name)}" for name in SHARED_OPTIONS]
+    return flags + (["--cartesian"] if args.cartesian else [])
+
+
+def run_tree(root: Path, arguments: Sequence[str]) -> Dict[str, object]:
+    """This benchmark of the tree at `root` (its own script and package) in a subprocess: its JSON result."""
+    env = dict(os.environ, PYTHONPATH=str(root))
+    done = subprocess.run([sys.executable, str(root / "scripts" / "bench_training.py"), *arguments, "--json"],
+                          cwd=root, env=env, capture_output=True, text=True)
+    if done.returncode:
+        raise RuntimeError(f"the benchmark of {root} failed:\n{done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def compare(current: Sequence[Dict[str, object]], baseline: Sequence[Dict[str, object]]) -> Dict[str, object]:
+    """Both trees' repetitions summarised: median samples/s each, their ratio (current / baseline), and the
+    ratio of each A/B pair (run back to back, so under about the same load)."""
+    if not current or len(current) != len(baseline):
+        raise ValueError(f"need as many current as baseline repetitions (>= 1), got {len(current)} and {len(baseline)}")
+
+    def rates(results: Sequence[Dict[str, object]]) -> List[float]:
+        return [float(result["samples_per_s"]) for result in results]
+
+    ours, theirs = rates(current), rates(baseline)
+    ours_median, theirs_median = statistics.median(ours), statistics.median(theirs)
+    return {"current_samples_per_s": ours, "baseline_samples_per_s": theirs,
+            "current_median": round(ours_median, 2), "baseline_median": round(theirs_median, 2),
+            "ratio": round(ours_median / theirs_median, 3),
+            "pair_ratios": [round(a / b, 3) for a, b in zip(ours, theirs)]}
+
+
+def side_by_side(args: argparse.Namespace) -> Dict[str, object]:
+    """The current tree and --baseline-rev, alternating (A B, B A, A B, ...) --repeats times."""
+    shared = shared_arguments(args)
+    current_arguments = shared + [f"--precision={args.precision}"]
+    current, baseline = [], []
+    before = matmul_gflops()
+    with exported_revision(args.baseline_rev) as baseline_root:
+        for repeat in range(args.repeats):
+            order = [("current", REPOSITORY, current_arguments, current), ("baseline", baseline_root, shared, baseline)]
+            for _, root, arguments, results in order if repeat % 2 == 0 else order[::-1]:
+                results.append(run_tree(root, arguments))
+    summary = compare(current, baseline)
+    summary.update({"baseline_rev": args.baseline_rev, "repeats": args.repeats, "current_precision": args.precision,
+                    "settings": shared, "matmul_gflops_before": round(before, 1),
+                    "matmul_gflops_after": round(matmul_gflops(), 1), "current": current, "baseline": baseline})
+    return summary
+
+
+def print_side_by_side(summary: Dict[str, object]) -> None:
+    print(f"side by side, {summary['repeats']} alternating repetitions, {' '.join(summary['settings'])}:")
+    print(f"  current ({summary['current_precision']}): median {summary['current_median']} samples/s "
+          f"{summary['current_samples_per_s']}")
+    print(f"  baseline {summary['baseline_rev']}: median {summary['baseline_median']} samples/s "
+          f"{summary['baseline_samples_per_s']}")
+    print(f"  ratio current / baseline: {summary['ratio']} (per pair {summary['pair_ratios']})")
+    print(f"2048^2 matmul: {summary['matmul_gflops_before']} GFLOP/s before, {summary['matmul_gflops_after']} after "
+          "(300-320 on a quiet machine)")
+
+
 def markdown(result: Dict[str, object]) -> str:
     """The docs' table of one run: the scene size, the step's median wall and CPU time, samples/s, load."""
     from polaris_planner.evaluation.markdown import markdown_table
@@ -266,7 +372,7 @@ def markdown(result: Dict[str, object]) -> str:
                            "matmul GFLOP/s"], [row])
 
 
-def main() -> None:
+def arguments() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--threads", type=int, default=2)
@@ -275,20 +381,39 @@ def main() -> None:
     parser.add_argument("--cartesian", action="store_true", help="time the Cartesian ablation instead")
     parser.add_argument("--max-agents", type=int, default=FeatureConfig().max_agents, help="agents besides the ego")
     parser.add_argument("--max-map-elements", type=int, default=FeatureConfig().max_map_elements)
+    parser.add_argument("--precision", choices=PRECISIONS, default="32-true",
+                        help="bf16-mixed: forward and objective under CPU bf16 autocast, as Lightning's bf16-mixed")
     parser.add_argument("--breakdown", action="store_true", help="also time each part of a step and the data loading")
     parser.add_argument("--cache", type=Path, default=None,
                         help="feature cache to time data loading on (default: one built from two procedural scenarios)")
+    parser.add_argument("--baseline-rev", default=None,
+                        help="also time this git revision, side by side (see the module docstring)")
+    parser.add_argument("--repeats", type=int, default=3, help="A/B repetitions with --baseline-rev")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--markdown", action="store_true", help="print the docs' markdown table")
+    return parser
+
+
+def main() -> None:
+    parser = arguments()
     args = parser.parse_args()
+    if args.baseline_rev is not None:
+        if args.breakdown or args.markdown or args.cache or args.repeats < 1:
+            parser.error("--baseline-rev compares samples/s only: no --breakdown, --markdown or --cache; --repeats >= 1")
+        summary = side_by_side(args)
+        if args.json:
+            print(json.dumps(summary))
+        else:
+            print_side_by_side(summary)
+        return
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     before = matmul_gflops()
     features = FeatureConfig(max_agents=args.max_agents, max_map_elements=args.max_map_elements)
-    result = bench(args.batch_size, args.steps, args.warmup, args.cartesian, features, args.breakdown)
+    result = bench(args.batch_size, args.steps, args.warmup, args.cartesian, features, args.breakdown, args.precision)
     if args.breakdown:
         result["data_loading"] = data_loading(args.batch_size, features, args.cache, batches=max(args.steps, 3))
-    result.update({"threads": args.threads, "cartesian": args.cartesian, "agents": 1 + features.max_agents,
+    result.update({"threads": args.threads, "precision": args.precision, "cartesian": args.cartesian, "agents": 1 + features.max_agents,
                    "map_elements": features.max_map_elements, "matmul_gflops_before": round(before, 1),
                    "matmul_gflops_after": round(matmul_gflops(), 1)})
     if args.json:
@@ -299,7 +424,7 @@ def main() -> None:
         return
     step = result["step_s"]
     print(f"Polaris ({'Cartesian' if args.cartesian else 'polar'}), {result['parameters']:,} parameters, "
-          f"batch {args.batch_size}, {args.threads} threads, {result['agents']} agents, {result['map_elements']} map elements")
+          f"batch {args.batch_size}, {args.threads} threads, {args.precision}, {result['agents']} agents, {result['map_elements']} map elements")
     print(f"optimiser step: median {step['median']} s (min {step['min']}, max {step['max']}) "
           f"-> {result['samples_per_s']} samples/s; {result['cpu_s_per_step']} CPU-s per step (all threads)")
     if args.breakdown:

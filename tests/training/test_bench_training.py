@@ -4,9 +4,11 @@ encoders included (their inputs need no gradient, so a plain module backward hoo
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from polaris_planner.contract import collate
@@ -40,3 +42,46 @@ def test_breakdown_times_every_module_forward_and_backward():
     np.testing.assert_allclose(parts, seconds["step"], rtol=0.1)  # two steps: medians are means, so parts add up
     assert isinstance(result["minor_page_faults_per_step"], int)
     assert not any(hooks for hooks in (module.model._forward_hooks, module.model.agent_encoder._forward_hooks))
+
+
+def test_compare_takes_medians_and_pairs_repetitions():
+    current = [{"samples_per_s": rate} for rate in (10.0, 30.0, 12.0)]
+    baseline = [{"samples_per_s": rate} for rate in (5.0, 5.0, 8.0)]
+    summary = _script().compare(current, baseline)
+    assert summary["current_median"] == 12.0 and summary["baseline_median"] == 5.0
+    assert summary["ratio"] == 2.4  # ratio of the medians, not the median of the pair ratios (2.0)
+    assert summary["pair_ratios"] == [2.0, 6.0, 1.5]
+
+
+def test_compare_refuses_unpaired_repetitions():
+    with pytest.raises(ValueError, match="as many"):
+        _script().compare([{"samples_per_s": 1.0}], [])
+
+
+def test_baseline_gets_only_the_options_both_trees_know():
+    script = _script()
+    args = script.arguments().parse_args(["--baseline-rev", "HEAD~1", "--steps", "2", "--threads", "1",
+                                          "--precision", "bf16-mixed", "--cartesian"])
+    shared = script.shared_arguments(args)
+    assert "--steps=2" in shared and "--threads=1" in shared and "--cartesian" in shared
+    assert not any(flag.startswith(("--precision", "--baseline-rev", "--repeats")) for flag in shared)
+    # every shared flag is one the script itself parses back to the same value
+    again = script.arguments().parse_args(shared)
+    assert all(getattr(again, name) == getattr(args, name) for name in script.SHARED_OPTIONS)
+
+
+def test_exported_revision_holds_that_commit_and_is_removed():
+    script = _script()
+    with script.exported_revision("HEAD") as root:
+        assert (root / "scripts" / "bench_training.py").is_file()
+        assert (root / "polaris_planner" / "model" / "mamba.py").is_file()
+    assert not root.exists()
+    with pytest.raises(ValueError, match="not a commit"):
+        with script.exported_revision("no-such-revision-xyz"):
+            pass
+
+
+def test_side_by_side_refuses_the_single_tree_options(monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["bench_training.py", "--baseline-rev", "HEAD", "--breakdown"])
+    with pytest.raises(SystemExit):
+        _script().main()
