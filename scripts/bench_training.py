@@ -47,7 +47,7 @@ from polaris_planner.contract import AgentType, MapElementType, PolarisSample, c
 from polaris_planner.features.config import FeatureConfig
 from polaris_planner.model.config import PolarisConfig
 from polaris_planner.training.lightning_module import PolarisLightningModule
-from polaris_planner.training.optim import OptimConfig, clip_gradients
+from polaris_planner.training.optim import TRAINING_PRECISIONS, OptimConfig, clip_gradients
 
 
 def busy_sample(rng: np.random.Generator, features: FeatureConfig) -> PolarisSample:
@@ -161,13 +161,10 @@ def timed(clock: Dict[str, float], key: str, work: Callable):
     return result
 
 
-PRECISIONS = ("32-true", "bf16-mixed")
-
-
 def autocast(precision: str) -> torch.autocast:
     """What Lightning's `precision` runs the forward and the objective under on the CPU."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision not in TRAINING_PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(TRAINING_PRECISIONS)}, got {precision!r}")
     return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16-mixed")
 
 
@@ -381,7 +378,7 @@ def arguments() -> argparse.ArgumentParser:
     parser.add_argument("--cartesian", action="store_true", help="time the Cartesian ablation instead")
     parser.add_argument("--max-agents", type=int, default=FeatureConfig().max_agents, help="agents besides the ego")
     parser.add_argument("--max-map-elements", type=int, default=FeatureConfig().max_map_elements)
-    parser.add_argument("--precision", choices=PRECISIONS, default="32-true",
+    parser.add_argument("--precision", choices=TRAINING_PRECISIONS, default="32-true",
                         help="bf16-mixed: forward and objective under CPU bf16 autocast, as Lightning's bf16-mixed")
     parser.add_argument("--breakdown", action="store_true", help="also time each part of a step and the data loading")
     parser.add_argument("--cache", type=Path, default=None,

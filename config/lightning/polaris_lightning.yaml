@@ -20,7 +20,7 @@ trainer:
     devices: 1
     strategy: auto
     num_nodes: 1
-    precision: 32-true
+    precision: 32-true       # bf16-mixed: forward + objective under CPU bf16 autocast (training/optim.py TRAINING_PRECISIONS)
     accumulate_grad_batches: 1
     num_sanity_val_steps: 0
     fast_dev_run: false

@@ -341,12 +341,14 @@ class InferenceEngine:
 
     def __call__(self, *inputs: Any) -> Any:
         """`model(*inputs)`, through the kernels where they built and no gradient is being recorded;
-        equal to `model(*inputs)` to float rounding."""
+        equal to `model(*inputs)` to float rounding. The kernels take float32, so they run with CPU
+        autocast off (bf16-mixed training validates through here in float32)."""
         if not self.fused or torch.is_grad_enabled():
             return self.model(*inputs)
         self._enter()
         try:
-            return self.model(*inputs)
+            with torch.autocast("cpu", enabled=False):
+                return self.model(*inputs)
         finally:
             self._exit()
 

@@ -14,6 +14,7 @@ from typing import Any, Dict, List, Sequence, TypeVar
 from polaris_planner.features.cache import SamplingConfig
 from polaris_planner.features.config import PERTURB_HISTORY_MODES, AugmentationConfig, FeatureConfig
 from polaris_planner.model.config import GROWABLE_FIELDS, NETWORK_PARTS, TRAINING_FIELDS, PolarisConfig
+from polaris_planner.training.optim import TRAINING_PRECISIONS
 
 logger = logging.getLogger(__name__)
 
@@ -130,6 +131,9 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     parser.add_argument("--perturb-history", choices=PERTURB_HISTORY_MODES, default="rigid",
                         help="with --perturb-prob: the ego's past moves with the perturbed pose (rigid) or bends "
                              "from the expert's path into it (drift, the past of a planner that has drifted)")
+    parser.add_argument("--precision", choices=TRAINING_PRECISIONS, default="32-true",
+                        help="bf16-mixed: forward and objective in bfloat16 autocast (weights, gradients and "
+                             "optimiser stay float32)")
     parser.add_argument("--export-half", action="store_true", help="store the exported polaris.pt in float16")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars (log files, CI)")
     parser.add_argument("--json", action="store_true", help="print one JSON summary object at the end")
@@ -166,6 +170,7 @@ def _train(args: argparse.Namespace) -> int:
         weight_decay=args.weight_decay, val_fraction=args.val_fraction, seed=args.seed, max_time_s=args.max_time,
         max_steps=args.max_steps, threads=args.threads, loader_workers=args.workers, cache_workers=args.cache_workers,
         resume=args.resume, init_weights=args.init_weights, progress=not args.no_progress, export_half=args.export_half,
+        precision=args.precision,
         training_options=training_options(model, args.model_option), trainable=tuple(args.trainable),
         reseed_stage=args.reseed_stage,
     )

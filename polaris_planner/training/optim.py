@@ -18,6 +18,11 @@ from torch.optim.lr_scheduler import LambdaLR
 # norms, embeddings, Mamba's A_log and D) is not: the usual convention for transformers and SSMs.
 _DECAYED = (nn.Linear, nn.Conv1d)
 
+# Lightning precisions the CPU trainers are tested with. bf16-mixed runs the forward pass and the objective
+# under CPU bfloat16 autocast (matmuls in bfloat16, the Mamba scan and reductions in float32); weights,
+# gradients and the optimiser stay float32, so checkpoints are the same either way.
+TRAINING_PRECISIONS = ("32-true", "bf16-mixed")
+
 
 @dataclass
 class OptimConfig:

@@ -30,7 +30,7 @@ from polaris_planner.model.polaris import Polaris
 from polaris_planner.training.callbacks import Throughput
 from polaris_planner.training.lightning_module import PolarisLightningModule
 from polaris_planner.training.lightning_trainer import CHECKPOINT_DIR, LAST_CHECKPOINT, build_trainer, save_and_export
-from polaris_planner.training.optim import OptimConfig
+from polaris_planner.training.optim import TRAINING_PRECISIONS, OptimConfig
 
 logger = logging.getLogger(__name__)
 
@@ -73,6 +73,7 @@ class TrainRunConfig:
     reseed_stage: Optional[int] = None
     progress: bool = True
     export_half: bool = False
+    precision: str = "32-true"  # or "bf16-mixed": forward and objective under bf16 autocast (lightning_trainer)
 
     def __post_init__(self) -> None:
         self.data_dir, self.out_dir = Path(self.data_dir), Path(self.out_dir)
@@ -80,6 +81,8 @@ class TrainRunConfig:
             raise ValueError(f"need epochs >= 1 and 0 <= warmup_epochs <= epochs, got {self.epochs}, {self.warmup_epochs}")
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+        if self.precision not in TRAINING_PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(TRAINING_PRECISIONS)}, got {self.precision!r}")
         if self.max_time_s is not None and self.max_time_s <= 0:
             raise ValueError(f"max_time_s must be > 0, got {self.max_time_s}")
         if self.resume is not None and self.init_weights is not None:
@@ -245,7 +248,7 @@ def train(config: TrainRunConfig) -> TrainResult:
     # the middle of an epoch resumes with the remaining steps (on a fresh shuffle) instead of ending there.
     schedule_steps = module.optim_config.total_steps
     run = build_trainer(config.out_dir, BEST_METRIC if val_loader else None, dict(
-        accelerator="auto", devices=1, max_epochs=-1,
+        accelerator="auto", devices=1, max_epochs=-1, precision=config.precision,
         max_steps=min(config.max_steps, schedule_steps) if config.max_steps > 0 else schedule_steps,
         max_time={"seconds": config.max_time_s} if config.max_time_s else None,
         enable_progress_bar=config.progress, log_every_n_steps=min(50, steps_per_epoch), num_sanity_val_steps=0,

@@ -71,8 +71,9 @@ def test_train_caches_once_logs_checkpoints_exports_and_resumes(tmp_path, capsys
     assert sorted(p.stat().st_mtime_ns for p in (out / "feature_cache" / "samples").rglob("*.npz")) == cache_files
 
 
-def test_a_run_stopped_inside_an_epoch_resumes_with_the_remaining_steps(tmp_path, capsys):
-    common = _two_epoch_run(tmp_path, warmup_epochs=0)
+@pytest.mark.parametrize("precision", ["32-true", "bf16-mixed"])
+def test_a_run_stopped_inside_an_epoch_resumes_with_the_remaining_steps(tmp_path, capsys, precision):
+    common = _two_epoch_run(tmp_path, warmup_epochs=0) + ["--precision", precision]
     first = _train(common + ["--max-steps", "3"], capsys)  # 2 steps per epoch: stops inside the second
     assert torch.load(first["last_checkpoint"], weights_only=True)["global_step"] == 3
     resumed = _train(common + ["--resume", "last"], capsys)
@@ -230,3 +231,9 @@ def test_reseed_stage_starts_a_refinement_stage_as_a_copy_of_the_one_before(tmp_
         args.func(args)
     with pytest.raises(ValueError, match="needs init_weights"):
         TrainRunConfig(data_dir=tmp_path, out_dir=tmp_path, reseed_stage=2)
+
+
+def test_precision_is_one_the_trainers_are_tested_with(tmp_path):
+    with pytest.raises(ValueError, match="precision must be one of 32-true, bf16-mixed"):
+        TrainRunConfig(data_dir=tmp_path, out_dir=tmp_path, precision="16-mixed")
+    assert _parse(["train", "--data", "d", "--precision", "bf16-mixed"]).precision == "bf16-mixed"
