@@ -313,20 +313,23 @@ def run_tree(root: Path, arguments: Sequence[str]) -> Dict[str, object]:
 
 
 def compare(current: Sequence[Dict[str, object]], baseline: Sequence[Dict[str, object]]) -> Dict[str, object]:
-    """Both trees' repetitions summarised: median samples/s each, their ratio (current / baseline), and the
-    ratio of each A/B pair (run back to back, so under about the same load)."""
+    """Both trees' repetitions summarised: median samples/s each, their ratio (current / baseline), the
+    ratio of each A/B pair (run back to back, so under about the same load), and the ratio of the median
+    CPU seconds per step (baseline / current), which other jobs on the machine disturb less."""
     if not current or len(current) != len(baseline):
         raise ValueError(f"need as many current as baseline repetitions (>= 1), got {len(current)} and {len(baseline)}")
 
-    def rates(results: Sequence[Dict[str, object]]) -> List[float]:
-        return [float(result["samples_per_s"]) for result in results]
+    def values(results: Sequence[Dict[str, object]], key: str) -> List[float]:
+        return [float(result[key]) for result in results]
 
-    ours, theirs = rates(current), rates(baseline)
+    ours, theirs = values(current, "samples_per_s"), values(baseline, "samples_per_s")
     ours_median, theirs_median = statistics.median(ours), statistics.median(theirs)
+    cpu_ratio = statistics.median(values(baseline, "cpu_s_per_step")) / statistics.median(values(current, "cpu_s_per_step"))
     return {"current_samples_per_s": ours, "baseline_samples_per_s": theirs,
             "current_median": round(ours_median, 2), "baseline_median": round(theirs_median, 2),
             "ratio": round(ours_median / theirs_median, 3),
-            "pair_ratios": [round(a / b, 3) for a, b in zip(ours, theirs)]}
+            "pair_ratios": [round(a / b, 3) for a, b in zip(ours, theirs)],
+            "cpu_ratio": round(cpu_ratio, 3)}
 
 
 def side_by_side(args: argparse.Namespace) -> Dict[str, object]:
@@ -353,7 +356,8 @@ def print_side_by_side(summary: Dict[str, object]) -> None:
           f"{summary['current_samples_per_s']}")
     print(f"  baseline {summary['baseline_rev']}: median {summary['baseline_median']} samples/s "
           f"{summary['baseline_samples_per_s']}")
-    print(f"  ratio current / baseline: {summary['ratio']} (per pair {summary['pair_ratios']})")
+    print(f"  ratio current / baseline: {summary['ratio']} (per pair {summary['pair_ratios']}); "
+          f"CPU-s per step, baseline / current: {summary['cpu_ratio']}")
     print(f"2048^2 matmul: {summary['matmul_gflops_before']} GFLOP/s before, {summary['matmul_gflops_after']} after "
           "(300-320 on a quiet machine)")
 

@@ -45,17 +45,18 @@ def test_breakdown_times_every_module_forward_and_backward():
 
 
 def test_compare_takes_medians_and_pairs_repetitions():
-    current = [{"samples_per_s": rate} for rate in (10.0, 30.0, 12.0)]
-    baseline = [{"samples_per_s": rate} for rate in (5.0, 5.0, 8.0)]
+    current = [{"samples_per_s": rate, "cpu_s_per_step": cpu} for rate, cpu in ((10.0, 1.0), (30.0, 3.0), (12.0, 2.0))]
+    baseline = [{"samples_per_s": rate, "cpu_s_per_step": cpu} for rate, cpu in ((5.0, 4.0), (5.0, 5.0), (8.0, 9.0))]
     summary = _script().compare(current, baseline)
     assert summary["current_median"] == 12.0 and summary["baseline_median"] == 5.0
     assert summary["ratio"] == 2.4  # ratio of the medians, not the median of the pair ratios (2.0)
     assert summary["pair_ratios"] == [2.0, 6.0, 1.5]
+    assert summary["cpu_ratio"] == 2.5  # baseline's median CPU-s per step (5) over the current one's (2)
 
 
 def test_compare_refuses_unpaired_repetitions():
     with pytest.raises(ValueError, match="as many"):
-        _script().compare([{"samples_per_s": 1.0}], [])
+        _script().compare([{"samples_per_s": 1.0, "cpu_s_per_step": 1.0}], [])
 
 
 def test_baseline_gets_only_the_options_both_trees_know():
