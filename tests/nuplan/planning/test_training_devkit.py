@@ -138,6 +138,17 @@ def test_trainable_parts_reach_the_lightning_module(cache, scenario_dir):
     assert "val/live_units/refine1/theta" in header and "val/live_units/agents/future" in header
 
 
+def test_bf16_mixed_precision_trains_and_validates(cache, scenario_dir):
+    # Validation runs the float32 CPU kernels inside Lightning's bf16 autocast (they refused bfloat16 before).
+    path, _, _ = cache
+    exported = _run(_overrides(scenario_dir, path, "py_func=train", "cache.use_cache_without_dataset=true",
+                               "lightning.trainer.params.precision=bf16-mixed"))
+    weights = torch.load(exported.parent / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    assert all(tensor.dtype == torch.float32 for tensor in weights.values() if tensor.is_floating_point())
+    header = next(exported.parent.glob("csv/*/metrics.csv")).read_text().splitlines()[0].split(",")
+    assert "val/minFDE1" in header
+
+
 def test_unsupported_py_func_is_named(cache, scenario_dir):
     path, _, _ = cache
     with pytest.raises(ValueError, match="py_func=test is not supported"):
