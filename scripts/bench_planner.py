@@ -38,7 +38,6 @@ from typing import Callable, Dict, List, Sequence, Tuple
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-import psutil  # noqa: E402
 import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
@@ -134,6 +133,8 @@ def run(args: argparse.Namespace) -> Dict:
     """Timing: one full simulation per scenario type. Memory: `--steps` consecutive steps re-simulating
     the first scenario, so that step 100 and the last step see the same scene and any growth is the
     planner's (distinct scenarios differ in how much log and map they load, which is not the planner's)."""
+    import psutil  # a devkit dependency, like the planners: the output formatting needs neither
+
     from polaris_planner.nuplan.planning.simulation.planner.polaris_hybrid_planner import (
         PolarisHybridPlanner,
         PolarisHybridPlannerReport,
